@@ -1,0 +1,25 @@
+"""The `trama` console script: one Typer app, one module per command group."""
+
+from __future__ import annotations
+
+from trama_cli.cli import cluster, envs, ood, plot, train
+from trama_cli.cli.common import App
+
+app = App(
+    name="trama",
+    help="TRAMA experiment suite: train, evaluate, cluster, ood-eval and plot on a batched SMACv2-compatible simulator.",
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    add_completion=False,
+)
+
+for group in (envs, train, cluster, ood, plot):
+    group.register(app)
+
+
+def main() -> None:
+    app()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,82 @@
+"""The documented schemas of what a run folder holds; writers and readers both import these names.
+
+metrics.csv is one tidy (long) table, a row per logged value:
+
+    t_env      int    environment steps taken so far (summed over the batch of envs)
+    episode    int    episodes collected so far
+    wall_s     float  seconds since the run first started (resumes continue the clock)
+    key        str    namespaced metric name, e.g. "test/return_mean" (see below)
+    value      float
+
+Keys are namespaced: `train/...` (collection and learner), `test/...` (greedy test runs),
+`vqvae/...`, `cluster/...`, `predictor/...` (TRAMA modules), `charts/...` (throughput).
+A per-task variant of a test key appends `/<task_label>`, e.g.
+"test/battle_won_mean/3s2z|surrounded". Rows are appended only; a resumed run continues
+after the last row of the checkpoint it resumed from, so no row is lost or written twice.
+
+eval/*.csv (from `trama evaluate` and `trama ood-eval`) has one row per episode with
+EVAL_COLUMNS; TRAMA runs add TRAMA_EVAL_COLUMNS (NaN for other methods).
+"""
+
+from __future__ import annotations
+
+METRICS_COLUMNS = ["t_env", "episode", "wall_s", "key", "value"]
+
+# Test-run keys (greedy, 32 episodes every 10k env steps by default).
+TEST_RETURN_MEAN = "test/return_mean"
+TEST_RETURN_STD = "test/return_std"
+TEST_WON_MEAN = "test/battle_won_mean"
+TEST_EP_LENGTH_MEAN = "test/ep_length_mean"
+# TRAMA predictor accuracy on test episodes at episode timestep t: f"test/pred_acc_t{t}"
+PRED_ACC_TIMESTEPS = (0, 10, 20, 30)
+
+
+def pred_acc_key(t_episode: int) -> str:
+    return f"test/pred_acc_t{t_episode}"
+
+
+def per_task_key(key: str, task_label: str) -> str:
+    return f"{key}/{task_label}"
+
+
+# Training-side keys.
+TRAIN_RETURN_MEAN = "train/return_mean"
+TRAIN_WON_MEAN = "train/battle_won_mean"
+TRAIN_EPSILON = "train/epsilon"
+TRAIN_TD_LOSS = "train/td_loss"
+TRAIN_GRAD_NORM = "train/grad_norm"
+CHARTS_SPS = "charts/env_steps_per_s"
+
+# TRAMA keys.
+VQ_RECON = "vqvae/recon_loss"
+VQ_VQ = "vqvae/vq_loss"
+VQ_COMMIT = "vqvae/commit_loss"
+VQ_COVERAGE = "vqvae/coverage_loss"
+VQ_CODES_IN_USE = "vqvae/codes_in_use"
+CLUSTER_SILHOUETTE = "cluster/silhouette"
+CLUSTER_PRESERVED = "cluster/preserved_ratio"
+CLUSTER_CLASSIFIER_LOSS = "cluster/classifier_loss"
+CLUSTER_ARI = "cluster/ari"
+CLUSTER_NMI = "cluster/nmi"
+CLUSTER_N_CL = "cluster/n_cl"
+PREDICTOR_LOSS = "predictor/loss"
+
+EVAL_COLUMNS = [
+    "task",  # task name the episode ran on, e.g. "ood1"
+    "task_id",  # int from env.task_ids()
+    "task_label",  # e.g. "1c4s|surrounded"
+    "seed",  # evaluation seed
+    "episode",  # index within this evaluation
+    "return",  # undiscounted, SMACv2-scaled
+    "won",  # 0/1
+    "length",  # steps
+    "dead_allies",
+    "dead_enemies",
+]
+TRAMA_EVAL_COLUMNS = [
+    "pred_confidence",  # share of (agent, step) predictions on the episode's majority predicted class
+    "pred_majority_class",  # that majority class
+]
+
+# run.json keys written at start and updated at the end of each session of a run.
+RUN_JSON_KEYS = ["command", "git_commit", "versions", "host", "started_at", "updated_at", "wall_s", "t_env"]
