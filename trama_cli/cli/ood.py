@@ -1,7 +1,91 @@
-"""Placeholder: filled in by the issue that owns these commands."""
+"""`trama ood-eval`: evaluate trained models on in- and out-of-distribution tasks, the paper's OOD tables."""
 
+from __future__ import annotations
+
+from pathlib import Path
+
+import pandas as pd
+import typer
+
+from trama_cli import schema
+from trama_cli.analysis.ood import DEFAULT_OOD_THRESHOLD
+from trama_cli.analysis.ood_report import write_ood_report
+from trama_cli.analysis.outputs import write_csv_atomic
+from trama_cli.analysis.runs_index import find_runs, group_by_label
+from trama_cli.analysis.specs import ID_TOKEN, parse_task_spec, resolve_for_run
 from trama_cli.cli.common import App
+from trama_cli.errors import UserError
+
+DEFAULT_OUT = Path("ood_eval")
 
 
 def register(app: App) -> None:
     """Add this group's commands to the app."""
+    app.command("ood-eval")(ood_eval)
+
+
+def check_out_dir(out: Path) -> None:
+    if out.exists() and not out.is_dir():
+        raise UserError(f"--out {out} is a file; pass a folder")
+
+
+def ood_eval(
+    run_dirs: list[Path] = typer.Argument(None, help="Run folders, or folders above them (e.g. runs/surcomb4)."),
+    tasks: str = typer.Option(..., "--tasks", help="Task SPEC: ranges and lists, e.g. 'id,ood1..ood5' (id = each run's own task)."),
+    episodes: int = typer.Option(50, "--episodes", help="Greedy episodes per model and task (paper: 50; 4 models x 50 = 200 per method)."),
+    seed: int = typer.Option(0, "--seed", help="Evaluation seed (the same for every model and task)."),
+    checkpoint: str = typer.Option("latest", "--checkpoint", help="Checkpoint of each run: latest, best or a t_env."),
+    threshold: float = typer.Option(DEFAULT_OOD_THRESHOLD, "--threshold", help="TRAMA: flag an episode OOD when its predictor confidence is below this."),
+    out: Path = typer.Option(DEFAULT_OUT, "--out", help="Folder for the combined rows, tables (CSV, Markdown, LaTeX) and figures."),
+    pdf: bool = typer.Option(False, "--pdf", help="Write figures as PDF instead of PNG."),
+    reps: int = typer.Option(50_000, "--reps", help="Bootstrap resamples for the IQM and probability-of-improvement CIs."),
+) -> None:
+    """Evaluate every model on each task of SPEC; write per-episode rows and the OOD tables.
+
+    Each run's rows also go to RUN_DIR/eval/ood_<task>.csv. Tables show mean ± std across models
+    (each model the mean of its episodes), the best per row marked *; TRAMA runs add the predictor
+    confidence and the share of episodes flagged OOD at --threshold, with a box plot.
+    """
+    runs = find_runs(run_dirs or [])
+    task_list = parse_task_spec(tasks)
+    if episodes < 1:
+        raise UserError(f"--episodes must be at least 1 (got {episodes})")
+    if not 0.0 <= threshold <= 1.0:
+        raise UserError(f"--threshold is a share of agent-steps in [0, 1] (got {threshold})")
+    if reps < 100:
+        raise UserError(f"--reps must be at least 100 for a usable bootstrap CI (got {reps})")
+    check_out_dir(out)
+    try:
+        from trama_cli.learn.evaluate import evaluate_run
+    except ImportError:
+        raise UserError("evaluation needs the training core (trama_cli.learn.evaluate); install the full package") from None
+
+    per_run: list[tuple[Path, str, pd.DataFrame]] = []
+    for run in runs:
+        for task in resolve_for_run(task_list, run.task):
+            typer.echo(f"evaluating {run.label} {run.run_id} on {task} ({episodes} episodes)")
+            rows = evaluate_run(run.path, task=task, episodes=episodes, seed=seed, checkpoint=checkpoint)
+            missing = [c for c in schema.EVAL_COLUMNS if c not in rows.columns]
+            if missing:
+                raise UserError(f"evaluation of {run.path} on {task} returned no {', '.join(missing)}; update trama")
+            rows = rows.assign(task=task)
+            rows.insert(0, "checkpoint", checkpoint)
+            rows.insert(0, "model_seed", run.seed)
+            rows.insert(0, "method", run.method)
+            rows.insert(0, "run_id", run.key)
+            rows.insert(0, "label", run.label)
+            per_run.append((run.path, task, rows))
+    # Written only once every evaluation succeeded, each file atomically.
+    for path, task, rows in per_run:
+        write_csv_atomic(path / "eval" / f"ood_{task}.csv", rows)
+    episodes_df = pd.concat([r for _, _, r in per_run], ignore_index=True)
+    id_tasks = {r.task for r in runs}
+    ordered: list[str] = []
+    for name in task_list:
+        for task in sorted(id_tasks) if name == ID_TOKEN else [name]:
+            if task not in ordered:
+                ordered.append(task)
+    paths = write_ood_report(episodes_df, out, tasks=ordered, labels=list(group_by_label(runs)), id_tasks=id_tasks,
+                             threshold=threshold, pdf=pdf, reps=reps, seed=seed)
+    for p in paths:
+        typer.echo(f"wrote {p}")

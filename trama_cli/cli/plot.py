@@ -1,7 +1,153 @@
-"""Placeholder: filled in by the issue that owns these commands."""
+"""`trama plot KIND RUN_DIR...` (figure + the CSV behind it) and `trama table KIND PATH...` (CSV, Markdown, LaTeX)."""
 
-from trama_cli.cli.common import App
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+
+import typer
+
+from trama_cli.analysis import plots
+from trama_cli.analysis.cost_tables import computational_costs_table, read_benchmarks, training_time_table
+from trama_cli.analysis.curves import BANDS
+from trama_cli.analysis.embedding import plot_embedding
+from trama_cli.analysis.ood import DEFAULT_OOD_THRESHOLD
+from trama_cli.analysis.ood_report import task_order, write_ood_report
+from trama_cli.analysis.pred_accuracy import write_accuracy
+from trama_cli.analysis.runs_index import Run, find_runs, group_by_label, read_eval
+from trama_cli.analysis.specs import parse_steps, parse_task_spec, resolve_for_run
+from trama_cli.analysis.tables import write_table
+from trama_cli.cli.ood import check_out_dir
+from trama_cli.errors import UserError
+
+PLOT_KINDS = {
+    "learning-curves": "test return and win rate vs t_env per method, mean over seeds with a --band",
+    "cumulative-return": "area under the mean test-return curve / (max return x t_env span), per method and n_cl",
+    "prediction-accuracy": "TRAMA predictor accuracy at --t-env x t_episode 0/10/20/30, tables + heatmap",
+    "clustering": "preserved-label ratio and classifier loss over training, per label (with/without carry-over)",
+    "embedding": "trajectory embeddings of a `trama cluster` output, PCA to 2-D, coloured by class",
+    "ablation": "mean test-return curves of ablation variants (labels) on one task",
+}
+TABLE_KINDS = {
+    "ood": "OOD return / win-rate tables from the runs' eval/ood_*.csv rows",
+    "prediction-accuracy": "predictor accuracy tables from metrics.csv",
+    "computational-costs": "module costs from benchmark CSVs (PATHs are CSV files or folders of them)",
+    "training-time": "training wall time per run from run.json",
+}
+SINGLE_RUN_KINDS = {"embedding"}
+DEFAULT_MULTI_OUT = Path("figures")
+DEFAULT_TABLE_OUT = Path("tables")
 
 
-def register(app: App) -> None:
+def register(app: typer.Typer) -> None:
     """Add this group's commands to the app."""
+    app.command("plot")(plot)
+    app.command("table")(table)
+
+
+def _kind(kind: str, kinds: dict[str, str], command: str) -> str:
+    if kind not in kinds:
+        raise UserError(f"unknown {command} kind {kind!r}; choose one of {', '.join(kinds)}")
+    return kind
+
+
+def _default_out(kind: str, paths: list[Path]) -> Path:
+    if kind in SINGLE_RUN_KINDS:
+        return paths[0] / "figures"
+    return DEFAULT_MULTI_OUT
+
+
+def plot(
+    kind: str = typer.Argument(..., help="One of: " + "; ".join(f"{k} ({v})" for k, v in PLOT_KINDS.items())),
+    run_dirs: list[Path] = typer.Argument(None, help="Run folders or folders above them; embedding: one run folder or cluster output."),
+    out: Path | None = typer.Option(None, "--out", help="Output folder. Default: RUN_DIR/figures for embedding, ./figures for the multi-run kinds."),
+    pdf: bool = typer.Option(False, "--pdf", help="Write the figure as PDF instead of PNG."),
+    band: str = typer.Option("std", "--band", help="Curve band: " + "; ".join(f"{k} = {v}" for k, v in BANDS.items())),
+    max_return: float | None = typer.Option(None, "--max-return", help="cumulative-return normaliser. Default: the task's maximum test return, derived from its reward mode and enemy teams (dense: 20; kills_only: (10E+200)*20/(10E+200+least enemy HP+shield), e.g. ~4.85 for surcomb4). Written into the CSV."),
+    t_env: str = typer.Option("1M,3M,5M", "--t-env", help="prediction-accuracy: training steps to report (the nearest logged is used)."),
+    seed: int = typer.Option(0, "--seed", help="Seed of the bootstrap for --band ci."),
+) -> None:
+    """Make one figure (PNG, or PDF with --pdf) plus the CSV behind it, e.g. `trama plot learning-curves runs/surcomb4`."""
+    _kind(kind, PLOT_KINDS, "plot")
+    paths = list(run_dirs or [])
+    if not paths:
+        raise UserError(f"no run folders given; pass one or more RUN_DIRs, e.g. trama plot {kind} runs/surcomb4")
+    if band not in BANDS:
+        raise UserError(f"unknown --band {band!r}; choose one of {', '.join(BANDS)}")
+    if max_return is not None and not max_return > 0:
+        raise UserError(f"--max-return must be positive (got {max_return})")
+    targets = parse_steps(t_env)
+    out_dir = out if out is not None else _default_out(kind, paths)
+    check_out_dir(out_dir)
+    if kind == "embedding":
+        if len(paths) != 1:
+            raise UserError("embedding plots one `trama cluster` output; pass a single RUN_DIR")
+        written = plot_embedding(paths[0], out_dir, pdf=pdf)
+    else:
+        runs = find_runs(paths)
+        makers: dict[str, Callable[[list[Run]], list[Path]]] = {
+            "learning-curves": lambda r: plots.learning_curves(r, out_dir, band=band, pdf=pdf, seed=seed),
+            "cumulative-return": lambda r: plots.cumulative_return(r, out_dir, max_return=max_return, pdf=pdf),
+            "prediction-accuracy": lambda r: write_accuracy(r, out_dir, t_targets=targets, pdf=pdf),
+            "clustering": lambda r: plots.clustering(r, out_dir, band=band, pdf=pdf, seed=seed),
+            "ablation": lambda r: plots.ablation(r, out_dir, band=band, pdf=pdf, seed=seed),
+        }
+        written = makers[kind](runs)
+    for p in written:
+        typer.echo(f"wrote {p}")
+
+
+def table(
+    kind: str = typer.Argument(..., help="One of: " + "; ".join(f"{k} ({v})" for k, v in TABLE_KINDS.items())),
+    paths: list[Path] = typer.Argument(None, help="Run folders (or folders above them); benchmark CSVs for computational-costs."),
+    out: Path = typer.Option(DEFAULT_TABLE_OUT, "--out", help="Output folder for <table>.csv, .md and .tex."),
+    tasks: str | None = typer.Option(None, "--tasks", help="ood: rows to show, as a SPEC (e.g. 'id,ood1..ood5'); default every task found."),
+    pattern: str = typer.Option("ood_*.csv", "--eval-glob", help="ood: which eval/ files of each run to read."),
+    threshold: float = typer.Option(DEFAULT_OOD_THRESHOLD, "--threshold", help="ood: TRAMA confidence below which an episode is flagged OOD."),
+    t_env: str = typer.Option("1M,3M,5M", "--t-env", help="prediction-accuracy: training steps to report (the nearest logged is used)."),
+    reps: int = typer.Option(50_000, "--reps", help="ood: bootstrap resamples for the IQM / probability-of-improvement CIs."),
+    pdf: bool = typer.Option(False, "--pdf", help="ood: write the confidence box plot as PDF."),
+) -> None:
+    """Write one of the paper's tables as CSV, Markdown and LaTeX; each states the statistic it shows."""
+    _kind(kind, TABLE_KINDS, "table")
+    items = list(paths or [])
+    if not items:
+        raise UserError(f"nothing given to tabulate; pass run folders (or benchmark CSVs), e.g. trama table {kind} runs/")
+    check_out_dir(out)
+    if kind == "computational-costs":
+        written = write_table(computational_costs_table(read_benchmarks(items)), out, "computational_costs")
+    elif kind == "training-time":
+        written = write_table(training_time_table(find_runs(items)), out, "training_time")
+    elif kind == "prediction-accuracy":
+        written = write_accuracy(find_runs(items), out, t_targets=parse_steps(t_env), heatmap=False)
+    else:
+        written = _ood_table(find_runs(items), out, tasks, pattern, threshold, reps, pdf)
+    for p in written:
+        typer.echo(f"wrote {p}")
+
+
+def _ood_table(runs: list[Run], out: Path, tasks: str | None, pattern: str, threshold: float, reps: int,
+               pdf: bool) -> list[Path]:
+    import pandas as pd
+
+    wanted = parse_task_spec(tasks) if tasks else None
+    frames = []
+    for run in runs:
+        rows = read_eval(run, pattern)
+        if rows.empty:
+            raise UserError(f"{run.path} has no eval/{pattern} rows; run `trama ood-eval` on it first")
+        if "label" not in rows.columns:
+            rows = rows.assign(label=run.label)
+        if "run_id" not in rows.columns:
+            rows = rows.assign(run_id=run.key)
+        frames.append(rows)
+    episodes = pd.concat(frames, ignore_index=True)
+    id_tasks = {r.task for r in runs}
+    order = None
+    if wanted:
+        order = list(dict.fromkeys(t for r in runs for t in resolve_for_run(wanted, r.task)))
+    rows_order = task_order(episodes, id_tasks, order)
+    if not rows_order:
+        raise UserError(f"none of the tasks {', '.join(order or [])} appear in the eval rows; check --tasks")
+    return write_ood_report(episodes, out, tasks=rows_order, labels=list(group_by_label(runs)), id_tasks=id_tasks,
+                            threshold=threshold, pdf=pdf, reps=reps)

@@ -1,16 +1,256 @@
-"""TRAMA's own configuration section (`trama:` in config.yaml); defaults are the paper's values."""
+"""TRAMA's own configuration section (`trama:` in config.yaml); defaults are the paper's values.
+
+Where the paper and the authors' released code (aailab-kaist/TRAMA) disagree, the default is the
+paper's and the code's behaviour is a named value of the same field (see each docstring and
+shared/spec/trama_reference_implementation.md §8). Where the paper is silent, the default is the
+released code's value and says so.
+"""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields, replace
+
+from trama_cli.errors import UserError
+
+# Paper Table "Hyperparameter settings for TRAMA experiments" (n_cl per task). OOD tasks are trained on
+# surcomb4, so they share its value; z5_vs_5 follows p5/t5 (SMACv2 family).
+PAPER_N_CL: dict[str, int] = {
+    "surcomb3": 4,
+    "resurcomb3": 6,
+    "surcomb4": 4,
+    "resurcomb4": 8,
+    "p5_vs_5": 8,
+    "t5_vs_5": 8,
+    "z5_vs_5": 8,
+    "1c3s5z": 3,
+    "5m_vs_6m": 3,
+    "mmm2": 3,
+    "6h_vs_8z": 4,
+    "ood1": 4,
+    "ood2": 4,
+    "ood3": 4,
+    "ood4": 4,
+    "ood5": 4,
+}
+
+# `--ablation` names -> the field values they set (paper's ablation study + appendix).
+ABLATIONS: dict[str, dict[str, object]] = {
+    "no-init": {"centroid_carry_over": False},
+    "jt": {"coverage_index": "jt"},
+    "one-hot": {"class_repr": "one_hot"},
+}
+
+_CHOICES: dict[str, tuple[str, ...]] = {
+    "mixer": ("qplex", "qmix"),
+    "coverage_index": ("jtk", "jt"),
+    "jtk_range": ("inclusive", "exclusive"),
+    "vqvae_loss_reduction": ("paper", "code"),
+    "embedding": ("sum", "mean"),
+    "unlabelled_coverage": ("random_class", "jt"),
+    "predictor_loss_reduction": ("episode_sum", "mean"),
+    "class_repr": ("mlp", "one_hot"),
+}
 
 
 @dataclass(frozen=True)
 class TramaConfig:
-    """Settings used only when method == "trama". The TRAMA issue fills in every field."""
+    """Settings used only when method == "trama". Every field below is one TRAMA knob."""
 
+    # --- value factorisation -------------------------------------------------------------------------
     mixer: str = "qplex"
     """Value-factorization mixer under TRAMA: "qplex" (paper) or "qmix"."""
 
+    # --- number of trajectory classes --------------------------------------------------------------
     n_cl: int | None = None
-    """Number of trajectory classes; None = the task's default from the paper's hyperparameter table."""
+    """Number of trajectory classes; None = the task's default from the paper's hyperparameter table.
+    With adaptive_n_cl it is the starting value."""
+
+    adaptive_n_cl: bool = False
+    """`--n-cl auto`: at each clustering score n_cl-1, n_cl, n_cl+1 by silhouette and move to the best
+    (paper appendix "adaptive clustering"; not in the released code)."""
+
+    n_cl_min: int = 2
+    """Smallest n_cl the adaptive search may move to."""
+
+    n_cl_max: int = 16
+    """Largest n_cl the adaptive search may move to."""
+
+    # --- VQ-VAE on the global state ----------------------------------------------------------------
+    n_codes: int = 256
+    """Codebook size n_c (paper table; the released code adds one reserved zero-state code, not kept:
+    padded timesteps are masked instead)."""
+
+    latent_dim: int = 4
+    """Latent / codebook vector dimension d (paper table)."""
+
+    vqvae_hidden_dim: int = 64
+    """Width of the encoder (state -> 64 -> 64 -> d) and decoder (d -> 64 -> 64 -> state)."""
+
+    vqvae_lr: float = 5e-4
+    """Adam learning rate of the VQ-VAE (encoder, decoder, codebook)."""
+
+    vq_coef: float = 0.25
+    """lambda_vq: weight of ||sg[x] - x_q||^2 (moves codebook vectors)."""
+
+    commit_coef: float = 0.125
+    """lambda_commit: weight of ||x - sg[x_q]||^2 (moves the encoder)."""
+
+    coverage_coef: float = 0.125
+    """lambda_cvr: weight of the coverage loss (moves only codebook vectors)."""
+
+    coverage_index: str = "jtk"
+    """Coverage index set: "jtk" = J(t,k), class and timestep (paper Algorithm 2); "jt" = J(t), timestep
+    only, as in LAGMA (the `jt` ablation)."""
+
+    jtk_range: str = "inclusive"
+    """Upper end of the d >= 1 range of J(t,k): "inclusive" = Algorithm 2 read literally
+    (i_s+floor(d t) : 1 : i_s+floor(d(t+1)), indices >= n_codes dropped); "exclusive" = released code."""
+
+    unlabelled_coverage: str = "random_class"
+    """Coverage for episodes without a class label (before the first clustering): "random_class" draws k
+    uniformly per episode and timestep (released code; the paper is silent); "jt" uses J(t)."""
+
+    vqvae_loss_reduction: str = "paper"
+    """"paper": squared L2 norms per state, summed over valid timesteps, averaged over episodes;
+    "code": per-element MSE reconstruction, every term averaged over episodes and all T (padding included)."""
+
+    vqvae_update_interval_episodes: int = 10
+    """n_freq^vq: episodes between VQ-VAE optimiser steps (paper)."""
+
+    vqvae_every_update_until_t_env: int | None = None
+    """If set, also step the VQ-VAE at every learner update while t_env <= this (released code: 50_000)."""
+
+    # --- trajectory embedding and clustering ---------------------------------------------------------
+    embedding: str = "sum"
+    """Trajectory embedding from the code-index sequence: "sum" of codebook vectors over valid timesteps
+    (paper Eq. 6) or "mean" (released code)."""
+
+    cluster_interval_episodes: int = 500
+    """n_psi: episodes between clusterings (and classifier trainings)."""
+
+    cluster_start_t_env: int = 100_000
+    """No clustering before this many environment steps (released code; the paper is silent)."""
+
+    cluster_max_samples: int = 5000
+    """M: at most this many stored index sequences are clustered (released code)."""
+
+    cluster_min_samples: int = 1000
+    """A clustering is attempted only once this many index sequences exist (released code)."""
+
+    kmeans_n_init_first: int = 10
+    """k-means++ restarts for the first clustering (paper appendix: 10 initial centroid sets)."""
+
+    centroid_carry_over: bool = True
+    """Initialise K-means from the previous centroids with one run (paper "centroid initialization");
+    False = k-means++ every time (the `no-init` ablation)."""
+
+    cluster_min_distinct: int | None = None
+    """Discard a clustering with fewer distinct labels than this; None = accept all (paper is silent;
+    released code: 3, which rejects every clustering when n_cl = 2)."""
+
+    silhouette_sample_size: int | None = 2000
+    """Silhouette scored on this many random embeddings (sklearn `sample_size`); None = all M (O(M^2))."""
+
+    # --- classifier f_psi -------------------------------------------------------------------------
+    classifier_lr: float = 1e-3
+    """Adam learning rate of the trajectory classifier f_psi (released code; the paper is silent)."""
+
+    classifier_epochs: int | None = 300
+    """Passes over the M (embedding, label) pairs per clustering; None = floor(M / classifier_batch_size)
+    as the released code (about 24.5k Adam steps at M = 5000, batch 32)."""
+
+    classifier_batch_size: int | None = None
+    """Minibatch size for f_psi; None = the full M samples per step (paper Eq. 8 averages over M);
+    released code: 32."""
+
+    # --- trajectory-class predictor pi_zeta and representation f_g ----------------------------------
+    predictor_hidden_dim: int = 64
+    """GRU width of the predictor pi_zeta (released code: rnn_hidden_dim 64)."""
+
+    predictor_loss_coef: float = 0.1
+    """lambda_zeta: weight of the predictor's cross-entropy in the RL loss (released code)."""
+
+    predictor_loss_reduction: str = "episode_sum"
+    """"episode_sum": CE summed over valid (t, agent), averaged over episodes (paper Eq. 9); "mean": mean over
+    valid (episode, t, agent) entries (released code)."""
+
+    class_repr: str = "mlp"
+    """Class representation g: "mlp" = f_g (one-hot -> 32 -> ReLU -> 32); "one_hot" = the one-hot itself
+    (the `one-hot` ablation)."""
+
+    class_repr_dim: int = 32
+    """Width of f_g's hidden and output layers (dimension of g)."""
+
+    class_repr_frozen: bool = False
+    """Freeze f_g at its random initialisation (released code detaches it); False = trained through the
+    TD loss as the paper says."""
+
+    def __post_init__(self) -> None:
+        for name, allowed in _CHOICES.items():
+            value = getattr(self, name)
+            if value not in allowed:
+                raise UserError(f"trama.{name} must be one of {', '.join(allowed)} (got {value!r})")
+        if self.n_cl is not None and self.n_cl < 2:
+            raise UserError(f"trama.n_cl must be >= 2 (got {self.n_cl}); use --n-cl 2 or more, or auto")
+        if not 2 <= self.n_cl_min <= self.n_cl_max:
+            raise UserError(
+                f"trama.n_cl_min ({self.n_cl_min}) and n_cl_max ({self.n_cl_max}) need 2 <= n_cl_min <= n_cl_max"
+            )
+        if self.n_codes < 1 or self.latent_dim < 1:
+            raise UserError(f"trama.n_codes ({self.n_codes}) and latent_dim ({self.latent_dim}) must be >= 1")
+        for name in ("vqvae_update_interval_episodes", "cluster_interval_episodes", "kmeans_n_init_first"):
+            if getattr(self, name) < 1:
+                raise UserError(f"trama.{name} must be >= 1 (got {getattr(self, name)})")
+        if self.cluster_min_samples > self.cluster_max_samples:
+            raise UserError(
+                f"trama.cluster_min_samples ({self.cluster_min_samples}) must be <= cluster_max_samples "
+                f"({self.cluster_max_samples})"
+            )
+        for name in ("classifier_epochs", "classifier_batch_size", "silhouette_sample_size"):
+            value = getattr(self, name)
+            if value is not None and value < 1:
+                raise UserError(f"trama.{name} must be >= 1 or null (got {value})")
+
+    def resolved_n_cl(self, task: str) -> int:
+        """n_cl for `task`: the explicit value, else the paper's per-task default."""
+        if self.n_cl is not None:
+            return self.n_cl
+        key = task.lower()
+        if key not in PAPER_N_CL:
+            raise UserError(f"no paper default n_cl for task {task!r}; pass --n-cl K (e.g. --n-cl 4)")
+        return PAPER_N_CL[key]
+
+    def with_ablations(self, names: list[str] | tuple[str, ...]) -> TramaConfig:
+        """A copy with the named `--ablation` values applied (combinable)."""
+        changes: dict[str, object] = {}
+        for name in names:
+            if name not in ABLATIONS:
+                raise UserError(f"unknown ablation {name!r}; valid: {', '.join(ABLATIONS)}")
+            changes.update(ABLATIONS[name])
+        return replace(self, **changes)
+
+    def ablation_names(self) -> tuple[str, ...]:
+        """The ablations this config amounts to, in ABLATIONS order (for the run's name)."""
+        return tuple(
+            n for n, vals in ABLATIONS.items() if all(getattr(self, k) == v for k, v in vals.items())
+        )
+
+    def vqvae_step_due(self, *, episodes_since_step: int, t_env: int) -> bool:
+        """Whether the learner should take a VQ-VAE optimiser step now."""
+        if self.vqvae_every_update_until_t_env is not None and t_env <= self.vqvae_every_update_until_t_env:
+            return True
+        return episodes_since_step >= self.vqvae_update_interval_episodes
+
+    def clustering_due(
+        self, *, episodes_since_clustering: int, t_env: int, n_sequences: int, ever_clustered: bool
+    ) -> bool:
+        """Whether to cluster now: after the start step, with enough sequences, every n_psi episodes
+        (and at every chance until the first clustering succeeds, as the released code)."""
+        if t_env < self.cluster_start_t_env or n_sequences < self.cluster_min_samples:
+            return False
+        return not ever_clustered or episodes_since_clustering >= self.cluster_interval_episodes
+
+
+def trama_field_names() -> list[str]:
+    """Every TramaConfig field, in declaration order."""
+    return [f.name for f in fields(TramaConfig)]

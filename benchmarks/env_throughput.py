@@ -1,0 +1,78 @@
+"""Env-steps/s of the embedded simulator on surcomb4 under uniformly random available actions.
+
+Every step computes obs, state and avail (training needs all three) and resets finished envs.
+Each batch size runs in a fresh subprocess so that its peak memory is its own: the peak-memory
+row is that process's maximum resident set size (resource.getrusage ru_maxrss), which includes
+the Python interpreter and torch itself (~0.3-0.4 GiB before any env exists).
+
+    .venv/bin/python benchmarks/env_throughput.py [--batches 1,8,64,512,4096] [--threads 2] [--seconds 5]
+
+Prints CSV: benchmark,case,metric,value,unit
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import subprocess
+import sys
+import time
+
+
+def measure(batch: int, threads: int, seconds: float, task: str, device: str) -> dict[str, float]:
+    import torch
+
+    from trama_cli.envs import make_env
+    from trama_cli.envs.policies import random_actions
+
+    torch.set_num_threads(threads)
+    with torch.inference_mode():
+        env = make_env(task, batch, seed=0, device=device)
+        gen = torch.Generator(device=env.device).manual_seed(1)
+
+        def one_step() -> None:
+            res = env.step(random_actions(env.avail_actions(), gen))
+            env.obs(), env.state()
+            if bool(res.terminated.any()):
+                env.reset(res.terminated)
+
+        for _ in range(5):  # warm-up
+            one_step()
+        steps, start = 0, time.perf_counter()
+        while time.perf_counter() - start < seconds or steps < 10:
+            one_step()
+            steps += 1
+        if device != "cpu":
+            torch.cuda.synchronize()
+        elapsed = time.perf_counter() - start
+    peak_kib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return {"env_steps_per_s": steps * batch / elapsed, "ms_per_batched_step": 1000 * elapsed / steps,
+            "peak_rss_mib": peak_kib / 1024}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--batches", default="1,8,64,512,4096")
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--seconds", type=float, default=5.0)
+    parser.add_argument("--task", default="surcomb4")
+    parser.add_argument("--device", default="cpu")
+    parser.add_argument("--child", type=int, default=None, help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.child is not None:
+        print(json.dumps(measure(args.child, args.threads, args.seconds, args.task, args.device)))
+        return
+    print("benchmark,case,metric,value,unit")
+    for b in (int(x) for x in args.batches.split(",")):
+        cmd = [sys.executable, __file__, "--child", str(b), "--threads", str(args.threads),
+               "--seconds", str(args.seconds), "--task", args.task, "--device", args.device]
+        out = json.loads(subprocess.run(cmd, check=True, capture_output=True, text=True).stdout.strip().splitlines()[-1])
+        case = f"B={b}"
+        print(f"env_throughput,{case},env_steps_per_s,{out['env_steps_per_s']:.0f},1/s")
+        print(f"env_throughput,{case},ms_per_batched_step,{out['ms_per_batched_step']:.2f},ms")
+        print(f"env_throughput,{case},peak_rss,{out['peak_rss_mib']:.0f},MiB", flush=True)
+
+
+if __name__ == "__main__":
+    main()

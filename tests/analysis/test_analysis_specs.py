@@ -1,0 +1,48 @@
+import pytest
+
+from trama_cli.analysis.specs import ID_TOKEN, parse_steps, parse_task_spec, resolve_for_run
+from trama_cli.errors import UserError
+
+KNOWN = ["surcomb4", "ood1", "ood2", "ood3", "ood4", "ood5", "MMM2"]
+
+
+def test_range_expands_inclusive():
+    assert parse_task_spec("ood1..ood5", KNOWN) == ["ood1", "ood2", "ood3", "ood4", "ood5"]
+
+
+def test_short_range_and_list_keep_order_and_drop_duplicates():
+    assert parse_task_spec("ood3,ood1..3", KNOWN) == ["ood3", "ood1", "ood2"]
+
+
+def test_id_token_kept_and_case_insensitive_names_use_registry_spelling():
+    assert parse_task_spec("ID, mmm2 ,OOD1", KNOWN) == [ID_TOKEN, "MMM2", "ood1"]
+
+
+def test_id_resolves_per_run_without_duplicates():
+    assert resolve_for_run([ID_TOKEN, "ood1", "surcomb4"], "surcomb4") == ["surcomb4", "ood1"]
+
+
+@pytest.mark.parametrize(
+    ("spec", "fragment"),
+    [("ood9", "unknown task 'ood9'"), ("ood1..ood7", "unknown task 'ood6'"), ("ood3..ood1", "backwards"),
+     ("ood1..sur2", "mixes prefixes"), ("ood1,,ood2", "empty entry"), ("", "empty entry")],
+)
+def test_bad_specs_raise_one_user_error(spec, fragment):
+    with pytest.raises(UserError, match=fragment):
+        parse_task_spec(spec, KNOWN)
+
+
+def test_unknown_name_suggests_close_match():
+    with pytest.raises(UserError, match="did you mean ood1"):
+        parse_task_spec("odd1", KNOWN)
+
+
+def test_default_known_names_come_from_the_registry():
+    # The registry has ood1..ood5 and surcomb4 (ARCHITECTURE.md "Tasks").
+    assert parse_task_spec("id,ood1..ood5") == [ID_TOKEN, "ood1", "ood2", "ood3", "ood4", "ood5"]
+
+
+def test_parse_steps_units():
+    assert parse_steps("1M, 2.5M,500k,1234") == [1_000_000, 2_500_000, 500_000, 1234]
+    with pytest.raises(UserError, match="bad t_env"):
+        parse_steps("1G")

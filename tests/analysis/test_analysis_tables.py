@@ -1,0 +1,93 @@
+import math
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from trama_cli.analysis import ood
+from trama_cli.analysis.tables import Cell, Table, write_table
+
+
+def _table(best="max"):
+    t = Table(title="Return", statistic="mean ± std across 2 models", rows=["a", "b"], columns=["x", "y", "z"],
+              best=best, row_header="task")
+    t.cells.update({("a", "x"): Cell(1.0, 0.1, 2), ("a", "y"): Cell(2.0, 0.2, 2), ("a", "z"): Cell(float("nan")),
+                    ("b", "x"): Cell(3.0, 0.0, 2), ("b", "y"): Cell(3.0, 0.5, 2)})
+    return t
+
+
+def test_best_per_row_max_min_and_ties():
+    assert _table().best_columns("a") == {"y"}
+    assert _table().best_columns("b") == {"x", "y"}  # a tie marks both
+    assert _table("min").best_columns("a") == {"x"}
+    assert _table(None).best_columns("a") == set()
+
+
+def test_writers_mark_best_and_state_statistic(tmp_path):
+    t = _table()
+    md = t.to_markdown()
+    assert "mean ± std across 2 models" in md
+    assert "| a | 1.000±0.100 | **2.000**\\*±0.200 | - |" in md
+    tex = t.to_latex()
+    assert "$\\boldsymbol{2.000}^*$$\\pm$0.200" in tex and "mean ± std across 2 models" in tex
+    paths = write_table(t, tmp_path, "ret")
+    assert [p.name for p in paths] == ["ret.csv", "ret.md", "ret.tex"]
+    df = pd.read_csv(paths[0])
+    assert list(df.columns) == ["table", "statistic", "row", "column", "mean", "spread", "n", "best"]
+    assert df.loc[df["best"], ["row", "column"]].values.tolist() == [["a", "y"], ["b", "x"], ["b", "y"]]
+
+
+def _episodes(rf):
+    # qmix: model A wins 1 of 2 episodes on surcomb4 (returns 1, 3), model B 2 of 2 (returns 3, 5).
+    # trama: model C returns 4, 4 with confidences 0.9 / 0.3 (one flagged at 0.5).
+    frames = []
+    for label, run, task, rets, wins, conf in [
+        ("qmix", "A", "surcomb4", [1, 3], [0, 1], None), ("qmix", "B", "surcomb4", [3, 5], [1, 1], None),
+        ("qmix", "A", "ood1", [0, 0], [0, 0], None), ("qmix", "B", "ood1", [1, 1], [0, 0], None),
+        ("trama", "C", "surcomb4", [4, 4], [1, 1], [0.9, 0.3]), ("trama", "C", "ood1", [2, 2], [1, 0], [0.2, 0.4]),
+    ]:
+        frames.append(rf.eval_rows(task, rets, wins, conf).assign(label=label, run_id=run))
+    return pd.concat(frames, ignore_index=True)
+
+
+def test_per_model_means_and_flagged_share(rf):
+    models = ood.per_model(_episodes(rf), threshold=0.5).set_index(["label", "run_id", "task"])
+    assert models.loc[("qmix", "A", "surcomb4"), "return_mean"] == 2.0
+    assert models.loc[("qmix", "B", "surcomb4"), "win_rate"] == 1.0
+    assert math.isnan(models.loc[("qmix", "A", "surcomb4"), "pred_confidence"])
+    assert models.loc[("trama", "C", "surcomb4"), "pred_confidence"] == pytest.approx(0.6)
+    assert models.loc[("trama", "C", "surcomb4"), "flagged_ood_share"] == 0.5
+    assert models.loc[("trama", "C", "ood1"), "flagged_ood_share"] == 1.0
+
+
+def test_ood_tables_mean_std_across_models_best_marked(rf):
+    models = ood.per_model(_episodes(rf))
+    tables = ood.ood_tables(models, ["surcomb4", "ood1"], ["trama", "qmix"], {"surcomb4"})
+    ret = tables["ood_return"]
+    assert ret.rows == ["ID (surcomb4)", "ood1"]
+    cell = ret.cells[("ID (surcomb4)", "qmix")]
+    assert (cell.mean, cell.spread, cell.n) == (3.0, 1.0, 2)  # models 2 and 4
+    assert ret.best_columns("ID (surcomb4)") == {"trama"}
+    win = tables["ood_win_rate"]
+    assert win.cells[("ID (surcomb4)", "qmix")].mean == 0.75
+    assert "across 1-2 models" in ret.statistic and "2 episodes" in ret.statistic
+
+
+def test_confidence_table_only_for_trama(rf):
+    models = ood.per_model(_episodes(rf))
+    conf = ood.confidence_table(models, ["surcomb4", "ood1"], {"surcomb4"}, 0.5)
+    assert conf.columns == ["trama confidence", "trama share < 0.5"]
+    assert conf.cells[("ood1", "trama confidence")].mean == pytest.approx(0.3)
+    assert ood.confidence_table(models[models["label"] == "qmix"], ["ood1"], set(), 0.5) is None
+
+
+def test_robust_summary_iqm_and_poi(rf):
+    models = ood.per_model(_episodes(rf))
+    iqm_t, poi_t, frame = ood.robust_summary(models, ["surcomb4", "ood1"], ["trama", "qmix"], reps=500)
+    # qmix per-model returns: A (2, 0), B (4, 1) -> IQM of {0, 1, 2, 4} = mean(1, 2) = 1.5
+    assert iqm_t.cells[("IQM", "qmix")].mean == pytest.approx(1.5)
+    # trama C (4, 2) vs qmix A, B: surcomb4 4 > 2 and 4 = 4 (half) -> 0.75; ood1 beats both -> 1.
+    assert poi_t.cells[("trama", "qmix")].mean == pytest.approx((0.75 + 1.0) / 2)
+    assert poi_t.cells[("qmix", "trama")].mean == pytest.approx((0.25 + 0.0) / 2)
+    assert set(frame["statistic"]) == {"iqm", "probability_of_improvement"}
+    assert np.all(frame["lower"] <= frame["upper"])

@@ -1,0 +1,126 @@
+"""`trama plot KIND` on small synthetic run folders: a non-empty image plus a CSV with the expected columns."""
+
+import importlib.util
+from pathlib import Path
+
+import pandas as pd
+import pytest
+from matplotlib.image import imread
+from typer.testing import CliRunner
+
+from trama_cli import schema
+from trama_cli.cli.app import app
+
+
+def _factory():
+    spec = importlib.util.spec_from_file_location("analysis_run_factory", Path(__file__).parents[1] / "analysis" / "conftest.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+rf = _factory()
+CURVE_COLUMNS = ["task", "label", "key", "t_env", "mean", "lower", "upper", "n_runs", "band"]
+
+
+def invoke(*args):
+    return CliRunner().invoke(app, [str(a) for a in args])
+
+
+def non_empty_image(path: Path) -> bool:
+    img = imread(path)
+    return path.stat().st_size > 1000 and float(img[..., :3].std()) > 0.01
+
+
+@pytest.fixture
+def runs(tmp_path):
+    root = tmp_path / "runs"
+    for seed in (1, 2):
+        rf.write_run(root, method="qmix", seed=seed, metrics=rf.trama_metrics(level=0.2 * seed))
+        rf.write_run(root, method="trama", seed=seed, n_cl=4, metrics=rf.trama_metrics(level=0.3 * seed))
+        rf.write_run(root, method="trama", label="trama+no-init", seed=seed, n_cl=4,
+                     metrics=rf.trama_metrics(level=0.25 * seed))
+    return root
+
+
+@pytest.mark.parametrize(
+    ("kind", "stem", "columns"),
+    [("learning-curves", "learning_curves", CURVE_COLUMNS), ("ablation", "ablation", CURVE_COLUMNS),
+     ("clustering", "clustering", CURVE_COLUMNS),
+     ("cumulative-return", "cumulative_return",
+      ["task", "label", "n_cl", "group", "n_runs", "t_start", "t_end", "cumulative_return", "cumulative_return_norm",
+       "max_return", "max_return_source"]),
+     ("prediction-accuracy", "prediction_accuracy",
+      ["task", "label", "t_env_target", "t_env_used", "t_episode", "mean", "std", "n_runs"])],
+)
+def test_each_kind_writes_image_and_csv(runs, tmp_path, kind, stem, columns):
+    out = tmp_path / "fig"
+    res = invoke("plot", kind, runs, "--out", out)
+    assert res.exit_code == 0, res.output
+    assert non_empty_image(out / f"{stem}.png")
+    df = pd.read_csv(out / f"{stem}.csv")
+    assert list(df.columns) == columns and len(df) > 0
+
+
+def test_learning_curves_values_and_band_named(runs, tmp_path):
+    assert invoke("plot", "learning-curves", runs, "--out", tmp_path, "--band", "sem").exit_code == 0
+    df = pd.read_csv(tmp_path / "learning_curves.csv")
+    last = df[(df["label"] == "qmix") & (df["key"] == schema.TEST_WON_MEAN)].iloc[-1]
+    assert last["mean"] == pytest.approx((0.2 + 0.4) / 2)  # win-rate ramps end at level 0.2 and 0.4
+    assert last["upper"] - last["mean"] == pytest.approx(0.1)  # sem of {0.2, 0.4}
+    assert set(df["band"]) == {"mean ± standard error across seeds"} and set(df["n_runs"]) == {2}
+
+
+def test_cumulative_return_normaliser_default_and_override(runs, tmp_path):
+    assert invoke("plot", "cumulative-return", runs, "--out", tmp_path / "a").exit_code == 0
+    df = pd.read_csv(tmp_path / "a" / "cumulative_return.csv").set_index("group")
+    assert df.loc["qmix", "max_return"] == pytest.approx(250 * 20 / 1030)  # surcomb4's derived maximum
+    assert df.loc["trama n_cl=4", "n_cl"] == 4
+    # qmix return ramps 0 -> 0.8 and 0 -> 1.6: mean ramp to 1.2, area = 0.6 x span.
+    assert df.loc["qmix", "cumulative_return_norm"] == pytest.approx(0.6 / (250 * 20 / 1030))
+    assert invoke("plot", "cumulative-return", runs, "--out", tmp_path / "b", "--max-return", 2.4, "--pdf").exit_code == 0
+    b = pd.read_csv(tmp_path / "b" / "cumulative_return.csv").set_index("group")
+    assert b.loc["qmix", "cumulative_return_norm"] == pytest.approx(0.25)
+    assert set(b["max_return_source"]) == {"--max-return"}
+    assert (tmp_path / "b" / "cumulative_return.pdf").read_bytes()[:4] == b"%PDF"
+
+
+def test_prediction_accuracy_nearest_logged_t_env(runs, tmp_path):
+    assert invoke("plot", "prediction-accuracy", runs, "--out", tmp_path, "--t-env", "40k,1M").exit_code == 0
+    df = pd.read_csv(tmp_path / "prediction_accuracy.csv")
+    assert sorted(set(df["t_env_target"])) == [40_000, 1_000_000]
+    assert set(df[df["t_env_target"] == 1_000_000]["t_env_used"]) == {"100000;100000"}  # the last logged
+    row = df[(df["label"] == "trama") & (df["t_env_target"] == 40_000) & (df["t_episode"] == 0)].iloc[0]
+    assert row["mean"] == pytest.approx(((0.3 + 0.04) + (0.6 + 0.04)) / 2)
+    assert (tmp_path / "prediction_accuracy_40k.md").exists() and (tmp_path / "prediction_accuracy_1M.tex").exists()
+
+
+def test_embedding_defaults_to_run_figures(tmp_path):
+    run = rf.write_run(tmp_path / "runs", method="trama", n_cl=4)
+    rf.write_cluster_output(run)
+    res = invoke("plot", "embedding", run)
+    assert res.exit_code == 0, res.output
+    assert non_empty_image(run / "figures" / "embedding.png")
+    df = pd.read_csv(run / "figures" / "embedding.csv")
+    assert list(df.columns[:4]) == ["kind", "label", "pc1", "pc2"]
+    assert (df["kind"] == "episode").sum() == 40 and (df["kind"] == "codebook").sum() == 16
+
+
+@pytest.mark.parametrize(
+    ("args", "fragment"),
+    [(("bogus",), "unknown plot kind 'bogus'"), (("learning-curves",), "no run folders given"),
+     (("learning-curves", "{missing}"), "does not exist"),
+     (("clustering", "{qmix_only}"), "no 'cluster/preserved_ratio'"),
+     (("embedding", "{qmix_only}"), "no `trama cluster` output"),
+     (("ablation", "{two_tasks}"), "one task"),
+     (("learning-curves", "{runs}", "--band", "iqr"), "unknown --band")],
+)
+def test_bad_input_one_line_exit_2(runs, tmp_path, args, fragment):
+    qmix_only = rf.write_run(tmp_path / "other", method="qmix", metrics={schema.TEST_RETURN_MEAN: rf.ramp()})
+    rf.write_run(tmp_path / "other", task="ood1", method="qmix", metrics={schema.TEST_RETURN_MEAN: rf.ramp()})
+    names = {"missing": tmp_path / "nope", "qmix_only": qmix_only, "two_tasks": tmp_path / "other", "runs": runs}
+    out = tmp_path / "out"
+    res = invoke("plot", *[a.format(**names) for a in args], "--out", out)
+    assert res.exit_code == 2
+    assert fragment in res.output and res.output.strip().count("\n") == 0
+    assert not out.exists()

@@ -1,0 +1,154 @@
+"""OOD evaluation tables from per-episode rows (the paper's Tables "Return/Win-rate of OOD tests").
+
+Input: eval rows (schema.EVAL_COLUMNS, TRAMA adds pred_confidence) with the identity columns `label`
+and `run_id` added. Each model (run) is first averaged over its episodes; a cell is then the mean ± std
+(ddof=stats.STD_DDOF) across models, as the paper (4 models x 50 episodes per method).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import pandas as pd
+
+from trama_cli.analysis import stats
+from trama_cli.analysis.tables import Cell, Table
+from trama_cli.errors import UserError
+
+IDENTITY_COLUMNS = ["label", "run_id"]
+DEFAULT_OOD_THRESHOLD = 0.5
+"""Confidence below which an episode is flagged out-of-distribution (the paper's example, 50%)."""
+
+
+def per_model(episodes: pd.DataFrame, threshold: float = DEFAULT_OOD_THRESHOLD) -> pd.DataFrame:
+    """One row per (label, run_id, task): episodes, mean return, win rate, and for TRAMA rows the mean
+    predictor confidence and the share of episodes with confidence < threshold (flagged OOD)."""
+    missing = [c for c in IDENTITY_COLUMNS + ["task", "return", "won"] if c not in episodes.columns]
+    if missing:
+        raise UserError(f"eval rows lack {', '.join(missing)}; rerun `trama ood-eval`")
+    df = episodes.copy()
+    if "pred_confidence" not in df.columns:
+        df["pred_confidence"] = np.nan
+    df["pred_confidence"] = df["pred_confidence"].astype(float)
+    df["flagged_ood"] = np.where(df["pred_confidence"].isna(), np.nan, (df["pred_confidence"] < threshold).astype(float))
+    grouped = df.groupby(IDENTITY_COLUMNS + ["task"], sort=False)
+    return grouped.agg(
+        episodes=("return", "size"),
+        return_mean=("return", "mean"),
+        win_rate=("won", "mean"),
+        pred_confidence=("pred_confidence", "mean"),
+        flagged_ood_share=("flagged_ood", "mean"),
+    ).reset_index()
+
+
+def row_name(task: str, id_tasks: set[str]) -> str:
+    return f"ID ({task})" if task in id_tasks else task
+
+
+def _table(models: pd.DataFrame, value: str, title: str, statistic: str, tasks: Sequence[str],
+           labels: Sequence[str], id_tasks: set[str]) -> Table:
+    rows = [row_name(t, id_tasks) for t in tasks]
+    table = Table(title=title, statistic=statistic, rows=rows, columns=list(labels), row_header="task")
+    for task, row in zip(tasks, rows, strict=True):
+        for label in labels:
+            vals = models.loc[(models["task"] == task) & (models["label"] == label), value].to_numpy(dtype=float)
+            vals = vals[~np.isnan(vals)]
+            if vals.size:
+                m, s = stats.mean_std(vals)
+                table.cells[(row, label)] = Cell(m, s, int(vals.size))
+    return table
+
+
+def _statistic(models: pd.DataFrame, what: str) -> str:
+    n_models = models.groupby("label")["run_id"].nunique()
+    n_eps = models["episodes"]
+    models_txt = f"{n_models.min()}" if n_models.min() == n_models.max() else f"{n_models.min()}-{n_models.max()}"
+    eps_txt = f"{n_eps.min()}" if n_eps.min() == n_eps.max() else f"{n_eps.min()}-{n_eps.max()}"
+    return f"{what}: mean ± std across {models_txt} models per method, each the mean of {eps_txt} episodes"
+
+
+def ood_tables(models: pd.DataFrame, tasks: Sequence[str], labels: Sequence[str],
+               id_tasks: set[str]) -> dict[str, Table]:
+    """{"ood_return": ..., "ood_win_rate": ...}: rows = tasks, columns = method labels, best mean per row *."""
+    return {
+        "ood_return": _table(models, "return_mean", "Return of OOD tests", _statistic(models, "return"),
+                             tasks, labels, id_tasks),
+        "ood_win_rate": _table(models, "win_rate", "Win rate of OOD tests", _statistic(models, "win rate"),
+                               tasks, labels, id_tasks),
+    }
+
+
+def confidence_table(models: pd.DataFrame, tasks: Sequence[str], id_tasks: set[str],
+                     threshold: float) -> Table | None:
+    """TRAMA only: mean predictor confidence and flagged-OOD share per task (columns "<label> conf",
+    "<label> flagged"); None if no row carries a predictor confidence."""
+    trama = models[models["pred_confidence"].notna()]
+    if trama.empty:
+        return None
+    labels = list(dict.fromkeys(trama["label"]))
+    rows = [row_name(t, id_tasks) for t in tasks]
+    columns = [f"{lab} {kind}" for lab in labels for kind in ("confidence", f"share < {threshold:g}")]
+    table = Table(
+        title="Predictor confidence and share of episodes flagged OOD",
+        statistic=_statistic(trama, f"confidence = share of agent-steps on the majority class; flagged = confidence < {threshold:g}"),
+        rows=rows, columns=columns, best=None, row_header="task",
+    )
+    for task, row in zip(tasks, rows, strict=True):
+        for lab in labels:
+            sub = trama[(trama["task"] == task) & (trama["label"] == lab)]
+            for col, value in ((f"{lab} confidence", "pred_confidence"), (f"{lab} share < {threshold:g}", "flagged_ood_share")):
+                vals = sub[value].to_numpy(dtype=float)
+                if vals.size:
+                    m, s = stats.mean_std(vals)
+                    table.cells[(row, col)] = Cell(m, s, int(vals.size))
+    return table
+
+
+def score_matrix(models: pd.DataFrame, label: str, tasks: Sequence[str], value: str) -> np.ndarray:
+    """[R, K] per-model scores of one label over tasks (runs = rows); tasks with fewer models are
+    padded by dropping models so every column has the same R (the common models)."""
+    sub = models[models["label"] == label].pivot_table(index="run_id", columns="task", values=value)
+    sub = sub.reindex(columns=list(tasks)).dropna(axis=0, how="any")
+    return sub.to_numpy(dtype=float)
+
+
+def robust_summary(models: pd.DataFrame, tasks: Sequence[str], labels: Sequence[str], *, value: str = "return_mean",
+                   reps: int = 50_000, seed: int = 0) -> tuple[Table, Table, pd.DataFrame]:
+    """IQM over models x tasks with a stratified-bootstrap 95% CI per label, and P(row > column).
+
+    Returns (IQM table, probability-of-improvement table, long frame of every interval:
+    statistic, a, b, estimate, lower, upper, n_runs_a, n_runs_b).
+    """
+    matrices = {lab: score_matrix(models, lab, tasks, value) for lab in labels}
+    matrices = {lab: m for lab, m in matrices.items() if m.size}
+    what = "return" if value == "return_mean" else "win rate"
+    boot = f"95% stratified-bootstrap CI, {reps} reps, tasks as strata"
+    iqm_t = Table(
+        title=f"IQM of per-model {what} over tasks",
+        statistic=f"interquartile mean over models x {len(tasks)} tasks with its {boot}",
+        rows=["IQM", "95% CI low", "95% CI high"], columns=list(matrices), best=None,
+    )
+    records = []
+    for lab, m in matrices.items():
+        ci = stats.stratified_bootstrap_ci(m, "iqm", reps=reps, seed=seed)
+        for row, v in (("IQM", ci.estimate), ("95% CI low", ci.lower), ("95% CI high", ci.upper)):
+            iqm_t.cells[(row, lab)] = Cell(v, n=m.shape[0])
+        records.append(("iqm", lab, "", ci.estimate, ci.lower, ci.upper, m.shape[0], 0))
+    poi_t = Table(
+        title=f"Probability of improvement ({what})",
+        statistic="P(row method > column method) between models, averaged over tasks; "
+                  "the CSV beside it holds the 95% stratified-bootstrap CIs",
+        rows=list(matrices), columns=list(matrices), row_header="P(row > col)", best=None,
+    )
+    for a, ma in matrices.items():
+        for b, mb in matrices.items():
+            if a != b:
+                ci = stats.probability_of_improvement(ma, mb, seed=seed)
+                poi_t.cells[(a, b)] = Cell(ci.estimate, n=ma.shape[0])
+                records.append(("probability_of_improvement", a, b, ci.estimate, ci.lower, ci.upper,
+                                ma.shape[0], mb.shape[0]))
+    frame = pd.DataFrame.from_records(
+        records, columns=["statistic", "a", "b", "estimate", "lower", "upper", "n_runs_a", "n_runs_b"])
+    frame.insert(1, "value", what)
+    return iqm_t, poi_t, frame

@@ -1,0 +1,83 @@
+"""Everything `trama ood-eval` and `trama table ood` write from per-episode eval rows.
+
+Outputs in one folder:
+    ood_episodes.csv                      the per-episode rows of every model (identity columns added)
+    ood_models.csv                        one row per (label, run_id, task): the per-model means
+    ood_return.{csv,md,tex}               the paper's return table (mean ± std across models, * = best)
+    ood_win_rate.{csv,md,tex}             the paper's win-rate table
+    ood_iqm_return.{csv,md,tex}           IQM over models x tasks with a stratified-bootstrap 95% CI
+    ood_poi_return.{csv,md,tex}           probability of improvement between methods
+    ood_intervals.csv                     every IQM / P(X>Y) interval, return and win rate
+    ood_confidence.{csv,md,tex} + .png    TRAMA only: predictor confidence and flagged-OOD share, box plot
+    ood_confidence_episodes.csv           the per-episode values behind the box plot
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from trama_cli.analysis import figures, ood
+from trama_cli.analysis.outputs import write_csv_atomic
+from trama_cli.analysis.tables import write_table
+
+
+def task_order(episodes: pd.DataFrame, id_tasks: set[str], wanted: Sequence[str] | None = None) -> list[str]:
+    """Rows of the tables: `wanted` in its order (those present), else own tasks first then the rest sorted."""
+    present = list(dict.fromkeys(episodes["task"].astype(str)))
+    if wanted:
+        return [t for t in wanted if t in present]
+    return sorted(t for t in present if t in id_tasks) + sorted(t for t in present if t not in id_tasks)
+
+
+def write_ood_report(episodes: pd.DataFrame, out_dir: Path, *, tasks: Sequence[str], labels: Sequence[str],
+                     id_tasks: set[str], threshold: float = ood.DEFAULT_OOD_THRESHOLD, pdf: bool = False,
+                     reps: int = 50_000, seed: int = 0) -> list[Path]:
+    """Write the files listed in the module docstring; returns their paths."""
+    models = ood.per_model(episodes, threshold)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths: list[Path] = []
+    for name, df in (("ood_episodes", episodes), ("ood_models", models)):
+        write_csv_atomic(out_dir / f"{name}.csv", df)
+        paths.append(out_dir / f"{name}.csv")
+    for stem, table in ood.ood_tables(models, tasks, labels, id_tasks).items():
+        paths += write_table(table, out_dir, stem)
+    intervals = []
+    for value, short in (("return_mean", "return"), ("win_rate", "win_rate")):
+        iqm_t, poi_t, frame = ood.robust_summary(models, tasks, labels, value=value, reps=reps, seed=seed)
+        intervals.append(frame)
+        if value == "return_mean":  # the paper's point: compare on return (win rate hides near-wins)
+            paths += write_table(iqm_t, out_dir, f"ood_iqm_{short}")
+            paths += write_table(poi_t, out_dir, f"ood_poi_{short}")
+    write_csv_atomic(out_dir / "ood_intervals.csv", pd.concat(intervals, ignore_index=True))
+    paths.append(out_dir / "ood_intervals.csv")
+    conf = ood.confidence_table(models, tasks, id_tasks, threshold)
+    if conf is not None:
+        paths += write_table(conf, out_dir, "ood_confidence")
+        paths += _confidence_boxplot(episodes, out_dir, tasks, id_tasks, threshold, pdf)
+    return paths
+
+
+def _confidence_boxplot(episodes: pd.DataFrame, out_dir: Path, tasks: Sequence[str], id_tasks: set[str],
+                        threshold: float, pdf: bool) -> list[Path]:
+    """Box plot of per-episode predictor confidence per task (per TRAMA label if several)."""
+    rows = episodes[episodes["pred_confidence"].notna()] if "pred_confidence" in episodes else episodes.iloc[0:0]
+    labels = list(dict.fromkeys(rows["label"]))
+    groups: dict[str, np.ndarray] = {}
+    for task in tasks:
+        for lab in labels:
+            vals = rows.loc[(rows["task"] == task) & (rows["label"] == lab), "pred_confidence"].to_numpy(float)
+            if vals.size:
+                name = ood.row_name(task, id_tasks)
+                groups[name if len(labels) == 1 else f"{name}\n{lab}"] = vals
+    keep = ["label", "run_id", "task", "episode", "pred_confidence"]
+    csv = rows[[c for c in keep if c in rows.columns]].assign(flagged_ood=rows["pred_confidence"] < threshold)
+    fig = figures.boxplot_figure(
+        groups, title="Agents' predictor confidence per episode (share of agent-steps on the majority class)",
+        ylabel="confidence", threshold=threshold,
+    )
+    write_csv_atomic(out_dir / "ood_confidence_episodes.csv", csv)
+    return [figures.save(fig, out_dir, "ood_confidence", pdf=pdf), out_dir / "ood_confidence_episodes.csv"]

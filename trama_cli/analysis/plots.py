@@ -1,0 +1,124 @@
+"""The `trama plot` kinds over training runs: each writes one figure plus the CSV behind it.
+
+Every function takes already-found runs, reads what it needs, raises UserError before writing if a run
+lacks the needed metric, and returns the paths it wrote.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from trama_cli import schema
+from trama_cli.analysis import curves, figures
+from trama_cli.analysis.outputs import write_csv_atomic
+from trama_cli.analysis.runs_index import Run, metric_series, read_metrics
+from trama_cli.analysis.task_facts import default_n_cl
+from trama_cli.errors import UserError
+
+
+def _series_by_group(runs: Sequence[Run], key: str) -> dict[tuple[str, str], list[pd.Series]]:
+    """(task, label) -> one series of `key` per run; UserError if any run lacks it (checked for all first)."""
+    out: dict[tuple[str, str], list[pd.Series]] = {}
+    for run in runs:
+        out.setdefault((run.task, run.label), []).append(metric_series(run, key, read_metrics(run)))
+    return out
+
+
+def _group_name(task: str, label: str, tasks: set[str]) -> str:
+    return label if len(tasks) == 1 else f"{task}: {label}"
+
+
+def _curves_panels(runs: Sequence[Run], keys: Sequence[tuple[str, str, str]], band: str, seed: int
+                   ) -> tuple[list[tuple[str, str, dict[str, curves.Curve]]], pd.DataFrame]:
+    """Panels of aggregate curves, one per (metric key, panel title, y label), and their CSV rows."""
+    tasks = {r.task for r in runs}
+    by_key = {key: _series_by_group(runs, key) for key, _, _ in keys}  # reads everything before any output
+    panels, frames = [], []
+    for key, title, ylabel in keys:
+        group_curves: dict[str, curves.Curve] = {}
+        for (task, label), series in by_key[key].items():
+            c = curves.aggregate(series, band, seed=seed)
+            group_curves[_group_name(task, label, tasks)] = c
+            frames.append(curves.curve_frame(c, task=task, label=label, key=key))
+        panels.append((title, ylabel, group_curves))
+    return panels, pd.concat(frames, ignore_index=True)
+
+
+def learning_curves(runs: Sequence[Run], out_dir: Path, *, band: str = "std", pdf: bool = False,
+                    seed: int = 0) -> list[Path]:
+    """Test return and win rate vs t_env per label, mean over seeds with the chosen band."""
+    keys = [(schema.TEST_RETURN_MEAN, "Test return", "return"), (schema.TEST_WON_MEAN, "Test win rate", "win rate")]
+    panels, frame = _curves_panels(runs, keys, band, seed)
+    fig = figures.curves_figure(panels)
+    return [figures.save(fig, out_dir, "learning_curves", pdf=pdf), _csv(out_dir, "learning_curves", frame)]
+
+
+def ablation(runs: Sequence[Run], out_dir: Path, *, band: str = "std", pdf: bool = False,
+             seed: int = 0) -> list[Path]:
+    """Mean test-return curves of ablation variants (labels) on one task."""
+    tasks = sorted({r.task for r in runs})
+    if len(tasks) != 1:
+        raise UserError(f"an ablation plot compares variants on one task, got runs of {', '.join(tasks)}; pass runs of one task")
+    panels, frame = _curves_panels(runs, [(schema.TEST_RETURN_MEAN, f"Ablation on {tasks[0]}", "mean test return")],
+                                   band, seed)
+    fig = figures.curves_figure(panels)
+    return [figures.save(fig, out_dir, "ablation", pdf=pdf), _csv(out_dir, "ablation", frame)]
+
+
+def clustering(runs: Sequence[Run], out_dir: Path, *, band: str = "std", pdf: bool = False,
+               seed: int = 0) -> list[Path]:
+    """Preserved-label ratio and classifier loss over training, labels side by side (e.g. trama vs trama+no-init)."""
+    keys = [(schema.CLUSTER_PRESERVED, "Preserved label ratio", "ratio"),
+            (schema.CLUSTER_CLASSIFIER_LOSS, "Classifier loss", "cross-entropy")]
+    panels, frame = _curves_panels(runs, keys, band, seed)
+    fig = figures.curves_figure(panels)
+    return [figures.save(fig, out_dir, "clustering", pdf=pdf), _csv(out_dir, "clustering", frame)]
+
+
+def _n_cl(run: Run) -> int | None:
+    if run.method != "trama":
+        return None
+    return run.n_cl if run.n_cl is not None else default_n_cl(run.task)
+
+
+def cumulative_return_frame(runs: Sequence[Run], *, max_return: float | None = None) -> pd.DataFrame:
+    """Normalised cumulative return per (task, label, n_cl): area under the mean test-return curve over
+    t_env / (max return x t_env span). max_return None = derived per task (analysis.max_return)."""
+    from trama_cli.analysis.max_return import task_max_return
+
+    groups: dict[tuple[str, str, int | None], list[pd.Series]] = {}
+    for run in runs:
+        s = metric_series(run, schema.TEST_RETURN_MEAN, read_metrics(run))
+        groups.setdefault((run.task, run.label, _n_cl(run)), []).append(s)
+    records = []
+    for (task, label, n_cl), series in groups.items():
+        norm = float(max_return) if max_return is not None else task_max_return(task)
+        source = "--max-return" if max_return is not None else "derived from the task's reward mode and enemy teams"
+        t, v = curves.align(series)
+        mean = v.mean(axis=0)
+        records.append({
+            "task": task, "label": label, "n_cl": n_cl,
+            "group": label if n_cl is None else f"{label} n_cl={n_cl}",
+            "n_runs": len(series), "t_start": int(t[0]), "t_end": int(t[-1]),
+            "cumulative_return": float(np.trapezoid(mean, t)),
+            "cumulative_return_norm": curves.cumulative_return(t, mean, norm),
+            "max_return": norm, "max_return_source": source,
+        })
+    return pd.DataFrame.from_records(records)
+
+
+def cumulative_return(runs: Sequence[Run], out_dir: Path, *, max_return: float | None = None,
+                      pdf: bool = False) -> list[Path]:
+    df = cumulative_return_frame(runs, max_return=max_return)
+    fig = figures.cumulative_return_figure(df)
+    return [figures.save(fig, out_dir, "cumulative_return", pdf=pdf), _csv(out_dir, "cumulative_return", df)]
+
+
+def _csv(out_dir: Path, stem: str, df: pd.DataFrame) -> Path:
+    path = out_dir / f"{stem}.csv"
+    write_csv_atomic(path, df)
+    return path

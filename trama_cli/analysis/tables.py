@@ -1,0 +1,111 @@
+"""The paper's tables as data, written as CSV, Markdown and LaTeX; the best cell per row is marked *.
+
+A `Table` holds one `Cell` (mean, spread, n) per (row, column). Every writer states the statistic the
+table shows (`Table.statistic`), e.g. "mean ± std across 4 models (50 episodes each)".
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import pandas as pd
+
+from trama_cli.analysis.outputs import write_text_atomic
+
+
+@dataclass(frozen=True)
+class Cell:
+    mean: float
+    spread: float = float("nan")  # std (or another stated spread); NaN = show the mean alone
+    n: int = 0  # how many values (runs/models) went into it
+
+
+@dataclass
+class Table:
+    """rows x columns of cells. best: "max", "min" or None (which mean per row earns the * mark)."""
+
+    title: str
+    statistic: str
+    rows: list[str]
+    columns: list[str]
+    cells: dict[tuple[str, str], Cell] = field(default_factory=dict)
+    best: str | None = "max"
+    digits: int = 3
+    row_header: str = ""
+
+    def best_columns(self, row: str) -> set[str]:
+        """Columns holding the row's best mean (ties all marked); none if fewer than two values compete."""
+        if self.best is None:
+            return set()
+        means = {c: self.cells[(row, c)].mean for c in self.columns if (row, c) in self.cells}
+        means = {c: m for c, m in means.items() if not math.isnan(m)}
+        if len(means) < 2:
+            return set()
+        target = max(means.values()) if self.best == "max" else min(means.values())
+        return {c for c, m in means.items() if m == target}
+
+    def text(self, row: str, col: str, *, latex: bool = False) -> str:
+        cell = self.cells.get((row, col))
+        if cell is None or math.isnan(cell.mean):
+            return "-"
+        mean = f"{cell.mean:.{self.digits}f}"
+        if col in self.best_columns(row):
+            mean = f"$\\boldsymbol{{{mean}}}^*$" if latex else f"**{mean}**\\*"
+        if math.isnan(cell.spread):
+            return mean
+        pm = "$\\pm$" if latex else "±"
+        return f"{mean}{pm}{cell.spread:.{self.digits}f}"
+
+    def to_frame(self) -> pd.DataFrame:
+        """Long numeric form: row, column, mean, spread, n, best (the CSV behind the table)."""
+        records = []
+        for r in self.rows:
+            best = self.best_columns(r)
+            for c in self.columns:
+                cell = self.cells.get((r, c), Cell(float("nan")))
+                records.append(
+                    {"row": r, "column": c, "mean": cell.mean, "spread": cell.spread, "n": cell.n, "best": c in best}
+                )
+        df = pd.DataFrame.from_records(records, columns=["row", "column", "mean", "spread", "n", "best"])
+        df.insert(0, "statistic", self.statistic)
+        df.insert(0, "table", self.title)
+        return df
+
+    def to_markdown(self) -> str:
+        head = [self.row_header] + self.columns
+        lines = [f"**{self.title}** — {self.statistic}; * = best per row.", ""]
+        lines.append("| " + " | ".join(head) + " |")
+        lines.append("|" + "|".join(["---"] + [":-:"] * len(self.columns)) + "|")
+        for r in self.rows:
+            lines.append("| " + " | ".join([r] + [self.text(r, c) for c in self.columns]) + " |")
+        return "\n".join(lines) + "\n"
+
+    def to_latex(self) -> str:
+        def esc(s: str) -> str:
+            return s.replace("\\", "\\textbackslash{}").replace("_", "\\_").replace("&", "\\&").replace("%", "\\%")
+
+        lines = [
+            "\\begin{table}[!htbp]",
+            "\\centering",
+            f"\\caption{{{esc(self.title)} ({esc(self.statistic)}; $^*$ = best per row)}}",
+            "\\begin{tabular}{l" + "c" * len(self.columns) + "}",
+            "\\toprule",
+            " & ".join([esc(self.row_header)] + [esc(c) for c in self.columns]) + " \\\\",
+            "\\midrule",
+        ]
+        for r in self.rows:
+            lines.append(" & ".join([esc(r)] + [self.text(r, c, latex=True) for c in self.columns]) + " \\\\")
+        lines += ["\\bottomrule", "\\end{tabular}", "\\end{table}"]
+        return "\n".join(lines) + "\n"
+
+
+def write_table(table: Table, out_dir: Path, stem: str) -> list[Path]:
+    """Write <stem>.csv, <stem>.md and <stem>.tex into out_dir (atomically each); return the paths."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths = [out_dir / f"{stem}.csv", out_dir / f"{stem}.md", out_dir / f"{stem}.tex"]
+    write_text_atomic(paths[0], table.to_frame().to_csv(index=False))
+    write_text_atomic(paths[1], table.to_markdown())
+    write_text_atomic(paths[2], table.to_latex())
+    return paths

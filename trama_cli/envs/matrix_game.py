@@ -1,0 +1,96 @@
+"""A tiny batched cooperative game implementing the BatchedEnv protocol, for fast learning tests.
+
+"Cue match": each episode every agent privately sees a cue (one of n_actions - 1 actions; the last
+action is never available, which exercises masking). Each step pays 1/A per agent whose action equals
+its cue; if all agents match on the same step the team wins, gets +1 more and the episode ends.
+Otherwise it runs to `episode_limit` (a time-limit end, not a true terminal). A random policy wins
+rarely and scores little; the optimal policy wins on step 1 with return 2. The state holds every
+agent's cue (A blocks of `unit_dim` = n_actions features, like SMACv2's ally rows) and the time.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+import torch.nn.functional as F
+
+from trama_cli.envs.api import StepResult
+
+
+class CueMatchEnv:
+    """B lock-step episodes of the cue-match game (see module docstring)."""
+
+    def __init__(
+        self, n_envs: int, seed: int, n_agents: int = 2, n_actions: int = 4, episode_limit: int = 8
+    ) -> None:
+        self.n_envs = n_envs
+        self.device = torch.device("cpu")
+        self.n_agents = n_agents
+        self.n_actions = n_actions
+        self.episode_limit = episode_limit
+        self.generator = torch.Generator().manual_seed(seed)
+        obs_dim = n_actions + 1
+        self.env_info: dict[str, Any] = {
+            "obs_shape": obs_dim,
+            "state_shape": n_agents * n_actions + 1,
+            "n_actions": n_actions,
+            "n_agents": n_agents,
+            "episode_limit": episode_limit,
+            "agent_features": [f"cue_{k}" for k in range(n_actions)],
+            "enemy_features": [],
+            "cap_shape": 0,
+        }
+        self.task_labels = [f"cue0={k}" for k in range(n_actions - 1)]
+        self._cues = torch.zeros(n_envs, n_agents, dtype=torch.long)
+        self._t = torch.zeros(n_envs, dtype=torch.long)
+        self._done = torch.ones(n_envs, dtype=torch.bool)
+
+    # --- protocol -------------------------------------------------------------------------------------
+    def reset(self, mask: torch.Tensor | None = None) -> None:
+        if mask is None:
+            mask = torch.ones(self.n_envs, dtype=torch.bool)
+        fresh = torch.randint(0, self.n_actions - 1, (self.n_envs, self.n_agents), generator=self.generator)
+        self._cues = torch.where(mask[:, None], fresh, self._cues)
+        self._t = torch.where(mask, 0, self._t)
+        self._done = torch.where(mask, False, self._done)
+
+    def step(self, actions: torch.Tensor) -> StepResult:
+        running = ~self._done
+        match = actions.long() == self._cues  # [B, A]
+        won = match.all(dim=-1) & running
+        reward = (match.float().mean(dim=-1) + won.float()) * running.float()
+        self._t = self._t + running.long()
+        timeout = running & ~won & (self._t >= self.episode_limit)
+        self._done = self._done | won | timeout
+        zeros = torch.zeros(self.n_envs, dtype=torch.long)
+        info = {"battle_won": won, "dead_allies": zeros, "dead_enemies": zeros, "episode_limit": timeout}
+        return StepResult(reward=reward, terminated=self._done.clone(), info=info)
+
+    def obs(self) -> torch.Tensor:
+        cue = F.one_hot(self._cues, self.n_actions).float()  # [B, A, n]
+        time = (self._t.float() / self.episode_limit)[:, None, None].expand(-1, self.n_agents, 1)
+        return torch.cat([cue, time], dim=-1)
+
+    def state(self) -> torch.Tensor:
+        cue = F.one_hot(self._cues, self.n_actions).float().reshape(self.n_envs, -1)
+        return torch.cat([cue, (self._t.float() / self.episode_limit)[:, None]], dim=-1)
+
+    def avail_actions(self) -> torch.Tensor:
+        avail = torch.ones(self.n_envs, self.n_agents, self.n_actions, dtype=torch.bool)
+        avail[..., -1] = False
+        return avail
+
+    def task_ids(self) -> torch.Tensor:
+        return self._cues[:, 0].clone()
+
+    # --- optional RNG capability used by checkpoints ------------------------------------------------------
+    def get_rng_state(self) -> torch.Tensor:
+        return self.generator.get_state()
+
+    def set_rng_state(self, state: torch.Tensor) -> None:
+        self.generator.set_state(state)
+
+
+def make_cue_match(n_envs: int, seed: int, **options: Any) -> CueMatchEnv:
+    return CueMatchEnv(n_envs, seed, **options)

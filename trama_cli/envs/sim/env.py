@@ -1,0 +1,266 @@
+"""SimEnv: B SMACv2-style episodes stepped in one call (backend "sim"; protocol in envs/api.py)."""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+from dataclasses import dataclass, fields
+
+import torch
+
+from trama_cli.envs.api import StepResult
+from trama_cli.envs.sim import rewards
+from trama_cli.envs.sim.dynamics import terrain_grid, tick
+from trama_cli.envs.sim.enemy_ai import enemy_orders
+from trama_cli.envs.sim.features import make_layout, observe, ranges
+from trama_cli.envs.sim.spawn import Spawn, draw_spawn, full_health
+from trama_cli.envs.sim.state import MOVE, NO_ORDER, TARGET, SimState, unit_stats
+from trama_cli.envs.sim.units import MEDIVAC, TYPE_ID, unit_table
+from trama_cli.tasks import FixedTeams, Task
+
+GATES = ("smacv2_bug", "per_row", "none")
+LOOPS_PER_STEP = 8
+MOVE_AMOUNT = 2.0
+_MOVE_VECTORS = ((0.0, 0.0), (0.0, 0.0), (0.0, 1.0), (0.0, -1.0), (1.0, 0.0), (-1.0, 0.0))  # by action index
+
+
+class InvalidActionError(ValueError):
+    """An action outside the availability mask was stepped while validate_actions is on."""
+
+
+@dataclass(frozen=True)
+class Unit:
+    """One unit of an explicit layout (SimEnv.from_units). None means the type's maximum (energy: 50)."""
+
+    type: str
+    team: int  # 0 ally (agent), 1 enemy
+    x: float
+    y: float
+    health: float | None = None
+    shield: float | None = None
+    cooldown: float = 0.0  # game loops until the weapon is ready
+    energy: float | None = None
+
+
+class SimEnv:
+    """The embedded simulator. All state is [B, U, ...] tensors on `device`; one generator per batch."""
+
+    def __init__(self, task: Task, n_envs: int, seed: int, device: str | torch.device = "cpu", *,
+                 validate_actions: bool = False, enemy_obs_gate: str | None = None, ticks_per_step: int = 8,
+                 fixed_spawn: Spawn | None = None) -> None:
+        gate = task.enemy_obs_gate if enemy_obs_gate is None else enemy_obs_gate
+        if gate not in GATES:
+            raise ValueError(f"enemy_obs_gate must be one of {', '.join(GATES)}, got {gate!r}")
+        if not 1 <= ticks_per_step <= 64:
+            raise ValueError(f"ticks_per_step must be in 1..64, got {ticks_per_step}")
+        self.task = task
+        self.n_envs = n_envs
+        self.device = torch.device(device)
+        self.validate_actions = validate_actions
+        self.ticks_per_step = ticks_per_step
+        self.gen = torch.Generator(device=self.device).manual_seed(seed)
+        self.table = unit_table(self.device)
+        self.layout = make_layout(task, gate, self.device)
+        self.grid = terrain_grid(task.terrain, self.device)
+        self.fixed_spawn = fixed_spawn
+        self.task_labels: list[str] = task.task_labels
+        a, u = task.n_agents, task.n_agents + task.n_enemies
+        team = torch.arange(u, device=self.device) >= a
+        self.enemy_of = (team[:, None] != team[None, :]).expand(n_envs, u, u)
+        self.attack_point = torch.tensor(task.enemy_attack_point, device=self.device)
+        self.move_vectors = torch.tensor(_MOVE_VECTORS, device=self.device) * MOVE_AMOUNT
+        self.env_info = _env_info(task)
+        self.s = self._blank(n_envs)
+        self.reset()
+
+    @classmethod
+    def from_units(cls, task: Task, units: Sequence[Unit] | Sequence[Sequence[Unit]], seed: int = 0,
+                   device: str | torch.device = "cpu", **options: object) -> SimEnv:
+        """An env whose every episode starts from explicit units (one list per env, or one list for B=1).
+
+        Allies become agents in the order given; enemies keep their order. Obs layout, reward and
+        rules come from `task`; the team sizes from the lists (all lists must agree).
+        """
+        envs = [list(units)] if units and isinstance(units[0], Unit) else [list(x) for x in units]  # type: ignore[arg-type]
+        per_env = [[u for u in env if u.team == 0] + [u for u in env if u.team == 1] for env in envs]
+        n_allies = {sum(u.team == 0 for u in env) for env in per_env}
+        n_units = {len(env) for env in per_env}
+        if len(n_allies) != 1 or len(n_units) != 1:
+            raise ValueError("every env of from_units needs the same number of allies and of enemies")
+        a = n_allies.pop()
+        first = per_env[0]
+        fixed = FixedTeams(tuple((u.type, u.x, u.y) for u in first[:a]), tuple((u.type, u.x, u.y) for u in first[a:]))
+        task = dataclasses.replace(task, n_agents=a, n_enemies=len(first) - a, teams=fixed, starts=None)
+        dev = torch.device(device)
+        table = unit_table(dev)
+        types = torch.tensor([[TYPE_ID[u.type] for u in env] for env in per_env], device=dev)
+        pos = torch.tensor([[[u.x, u.y] for u in env] for env in per_env], device=dev)
+        spawn = full_health(types, pos, torch.zeros(len(per_env), dtype=torch.long, device=dev), table)
+        for name in ("health", "shield", "energy"):
+            given = torch.tensor([[float("nan") if getattr(u, name) is None else getattr(u, name) for u in env]
+                                  for env in per_env], device=dev)
+            key = "hp" if name == "health" else name
+            setattr(spawn, key, torch.where(given.isnan(), getattr(spawn, key), given))
+        spawn.cooldown = torch.tensor([[u.cooldown for u in env] for env in per_env], device=dev)
+        return cls(task, len(per_env), seed, dev, fixed_spawn=spawn, **options)  # type: ignore[arg-type]
+
+    # ------------------------------------------------------------------ protocol
+    def reset(self, mask: torch.Tensor | None = None) -> None:
+        rows = torch.arange(self.n_envs, device=self.device) if mask is None else mask.nonzero().squeeze(1)
+        if rows.numel() == 0:
+            return
+        spawn = self._spawn(rows)
+        fresh = self._fresh(spawn, rows)
+        self.s.assign(rows, fresh)
+        self.st = unit_stats(self.table, self.s.types)
+        self.collide = self.st.collision_class[:, :, None] == self.st.collision_class[:, None, :]
+        self.sight, self.shoot = ranges(self.task, self.st)
+        keep = None if mask is None else ~mask
+        self._refresh(keep, tag_twice=True)
+
+    def step(self, actions: torch.Tensor) -> StepResult:
+        a = self.task.n_agents
+        if actions.shape != (self.n_envs, a):
+            raise ValueError(f"actions must have shape [{self.n_envs}, {a}], got {list(actions.shape)}")
+        actions = actions.to(self.device, torch.long)
+        s = self.s
+        running = ~s.terminated
+        frozen = None if bool(running.all()) else SimState(**{f.name: getattr(s, f.name).clone() for f in fields(s)})
+        if self.validate_actions:
+            self._check(actions, running)
+        s.last_action = torch.where(running[:, None], actions, s.last_action)
+        self._orders(actions)
+        prev_total = s.hp + s.shield
+        has_healers = bool(self.st.healer[:, a:].any())
+
+        def ai(dist: torch.Tensor) -> None:
+            enemy_orders(s, self.st, dist, a, self.task.enemy_ai, self.attack_point, has_healers)
+
+        dt = LOOPS_PER_STEP / self.ticks_per_step
+        for _ in range(self.ticks_per_step):  # a loop over ticks, never over envs or units
+            tick(s, self.st, self.enemy_of, self.collide, self.grid, dt, ai)
+        s.steps = s.steps + 1
+        lost, won, draw = rewards.game_end(self.task, s, self.st)
+        reward = rewards.step_reward(self.task, s, prev_total, lost, won)
+        timeout = (s.steps >= self.task.episode_limit) & ~(lost | won | draw)
+        s.terminated = lost | won | draw | timeout
+        s.battle_won = won
+        s.timed_out = timeout
+        # SMACv2 bookkeeping: dead enemies lose their tag; so do enemies tagged by a dead agent.
+        tagger_dead = ~s.alive[:, :a].gather(1, s.tagger.clamp(min=0))
+        s.tagger = torch.where(~s.alive[:, a:] | tagger_dead, -1, s.tagger)
+        if frozen is not None:
+            for f in fields(s):
+                m = running.view(-1, *([1] * (getattr(s, f.name).dim() - 1)))
+                setattr(s, f.name, torch.where(m, getattr(s, f.name), getattr(frozen, f.name)))
+        self._refresh(None if frozen is None else ~running, tag_twice=False)
+        reward = torch.where(running, reward, 0.0)
+        info = {"battle_won": s.battle_won.clone(), "dead_allies": (~s.alive[:, :a]).sum(1),
+                "dead_enemies": (~s.alive[:, a:]).sum(1), "episode_limit": s.timed_out.clone()}
+        return StepResult(reward=reward, terminated=s.terminated.clone(), info=info)
+
+    def obs(self) -> torch.Tensor:
+        return self._obs
+
+    def state(self) -> torch.Tensor:
+        return self._state
+
+    def avail_actions(self) -> torch.Tensor:
+        return self._avail
+
+    def task_ids(self) -> torch.Tensor:
+        return self.s.task_id
+
+    # ------------------------------------------------------------------ internals
+    def _spawn(self, rows: torch.Tensor) -> Spawn:
+        if self.fixed_spawn is None:
+            return draw_spawn(self.task, rows.numel(), self.gen, self.table)
+        f = self.fixed_spawn
+        return Spawn(**{k.name: getattr(f, k.name)[rows] for k in fields(f)})
+
+    def _blank(self, n: int) -> SimState:
+        a, e = self.task.n_agents, self.task.n_enemies
+        u, dev = a + e, self.device
+        zf = torch.zeros(n, u, device=dev)
+        zl = torch.zeros(n, u, dtype=torch.long, device=dev)
+        zb = torch.zeros(n, dtype=torch.bool, device=dev)
+        return SimState(types=zl.clone(), pos=torch.zeros(n, u, 2, device=dev), hp=zf.clone(), shield=zf.clone(),
+                        energy=zf.clone(), cooldown=zf.clone(), since_damage=zf.clone(), order=zl.clone(),
+                        order_point=torch.zeros(n, u, 2, device=dev), order_target=zl.clone(),
+                        alive=zf.bool(), dead_counted=zf.bool(), steps=zb.long(), terminated=zb.clone(),
+                        battle_won=zb.clone(), timed_out=zb.clone(), max_reward=torch.ones(n, device=dev),
+                        episodes=zb.long(), task_id=zb.long(),
+                        last_action=torch.full((n, a), -1, dtype=torch.long, device=dev),
+                        tagger=torch.full((n, e), -1, dtype=torch.long, device=dev))
+
+    def _fresh(self, spawn: Spawn, rows: torch.Tensor) -> SimState:
+        fresh = self._blank(rows.numel())
+        for name in ("types", "pos", "hp", "shield", "energy", "cooldown", "task_id"):
+            setattr(fresh, name, getattr(spawn, name))
+        fresh.alive = spawn.hp > 0
+        fresh.dead_counted = ~fresh.alive
+        fresh.order_point = spawn.pos.clone()
+        first = self.s.episodes[rows] == 0  # SMACv2 fixes max_reward at each env's first reset
+        fresh.max_reward = torch.where(first, rewards.max_reward(unit_stats(self.table, spawn.types),
+                                                                 self.task.n_agents), self.s.max_reward[rows])
+        fresh.episodes = self.s.episodes[rows] + 1
+        return fresh
+
+    def _refresh(self, keep: torch.Tensor | None, tag_twice: bool) -> None:
+        """Recompute obs/state/avail once; rows where keep [B] is True keep their cache and tags."""
+        old_tagger = self.s.tagger.clone()
+        obs, state, avail = observe(self.s, self.st, self.layout, self.sight, self.shoot, self.grid, self.gen,
+                                    tag_twice)
+        if keep is None or not hasattr(self, "_obs"):
+            self._obs, self._state, self._avail = obs, state, avail
+            return
+        self._obs = torch.where(keep[:, None, None], self._obs, obs)
+        self._state = torch.where(keep[:, None], self._state, state)
+        self._avail = torch.where(keep[:, None, None], self._avail, avail)
+        self.s.tagger = torch.where(keep[:, None], old_tagger, self.s.tagger)
+
+    def _check(self, actions: torch.Tensor, running: torch.Tensor) -> None:
+        n = self.task.n_actions
+        in_range = (actions >= 0) & (actions < n)
+        ok = in_range & self._avail.gather(2, actions.clamp(0, n - 1)[..., None]).squeeze(-1)
+        bad = ~ok & running[:, None]
+        if bool(bad.any()):
+            b, ag = (int(i) for i in bad.nonzero()[0])
+            allowed = self._avail[b, ag].nonzero().squeeze(1).tolist()
+            raise InvalidActionError(f"env {b}, agent {ag}: action {int(actions[b, ag])} is not available "
+                                     f"(available: {allowed}); pick actions from avail_actions()")
+
+    def _orders(self, actions: torch.Tensor) -> None:
+        """Agents' actions -> persistent SC2-style orders (no-op keeps the current order)."""
+        s, a = self.s, self.task.n_agents
+        act = actions.clamp(min=0)
+        live = s.alive[:, :a] & ~s.terminated[:, None]
+        order, tgt, point = s.order[:, :a], s.order_target[:, :a], s.order_point[:, :a]
+        is_move = live & (act >= 2) & (act <= 5)
+        is_target = live & (act >= 6)
+        is_stop = live & (act == 1)
+        j = (act - 6).clamp(min=0)
+        target_unit = torch.where(self.st.healer[:, :a], j, j + a)  # a medivac's slot j is ally j
+        order = torch.where(is_move, MOVE, torch.where(is_target, TARGET, torch.where(is_stop, NO_ORDER, order)))
+        tgt = torch.where(is_target, target_unit.clamp(max=s.types.shape[1] - 1), tgt)
+        step = self.move_vectors[act.clamp(max=5)]
+        point = torch.where(is_move[..., None], s.pos[:, :a] + step, point)
+        s.order = torch.cat([order, s.order[:, a:]], 1)
+        s.order_target = torch.cat([tgt, s.order_target[:, a:]], 1)
+        s.order_point = torch.cat([point, s.order_point[:, a:]], 1)
+
+
+def _env_info(task: Task) -> dict[str, object]:
+    bits = [f"type_{i}" for i in range(task.unit_type_bits)]
+    shield_a = ["shield"] if task.ally_shield_bits else []
+    shield_e = ["shield"] if task.enemy_shield_bits else []
+    return {
+        "obs_shape": task.obs_shape, "state_shape": task.state_shape, "n_actions": task.n_actions,
+        "n_agents": task.n_agents, "n_enemies": task.n_enemies, "episode_limit": task.episode_limit,
+        "agent_features": ["health", "energy/cooldown", "rel_x", "rel_y", *shield_a, *bits],
+        "enemy_features": ["health", "rel_x", "rel_y", *shield_e, *bits],
+        "cap_shape": task.unit_type_bits, "unit_dim": task.unit_dim,
+    }
+
+
+__all__ = ["SimEnv", "Unit", "InvalidActionError", "MEDIVAC"]

@@ -1,0 +1,177 @@
+"""Batched team and start-position draws (spec §1.7, §1.8, §5; smac_v1_maps.md §3).
+
+Everything random comes from the one `torch.Generator` of the batch. Shapes: N = envs being
+reset, A agents, E enemies, U = A + E units (allies first).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+
+from trama_cli.envs.sim.units import MEDIVAC, MEDIVAC_START_ENERGY, TYPE_ID, UnitTable
+from trama_cli.tasks import Combinations, FixedTeams, Task, WeightedTeams
+
+MAP_SIZE = 32.0
+CENTRE = 16.0
+# Surround diagonals k = SW, NW, NE, SE: the unit sign vector toward each corner.
+DIAGONALS = ((-1.0, -1.0), (-1.0, 1.0), (1.0, 1.0), (1.0, -1.0))
+SPREAD_SPACING = 1.0  # sunflower spacing for coincident spawn points (map units)
+GOLDEN_ANGLE = math.pi * (3.0 - math.sqrt(5.0))
+
+
+@dataclass
+class Spawn:
+    """Initial units of N episodes, allies already in agent order."""
+
+    types: torch.Tensor  # [N, U] long
+    pos: torch.Tensor  # [N, U, 2]
+    hp: torch.Tensor  # [N, U]
+    shield: torch.Tensor  # [N, U]
+    cooldown: torch.Tensor  # [N, U] game loops
+    energy: torch.Tensor  # [N, U]
+    task_id: torch.Tensor  # [N] long
+
+
+def _rand(gen: torch.Generator, *shape: int) -> torch.Tensor:
+    return torch.rand(*shape, generator=gen, device=gen.device)
+
+
+def _categorical(weights: tuple[float, ...], n: int, gen: torch.Generator) -> torch.Tensor:
+    w = torch.tensor(weights, dtype=torch.float32, device=gen.device)
+    return torch.multinomial(w, n, replacement=True, generator=gen) if n else torch.zeros(0, dtype=torch.long,
+                                                                                          device=gen.device)
+
+
+def composition_ids(task: Task, ally_types: torch.Tensor) -> torch.Tensor:
+    """[N, A] type ids -> [N] index into task.compositions() (by unit counts, order-free)."""
+    comps = task.compositions()
+    names = sorted({u for c in comps for u in c})
+    ids = torch.tensor([TYPE_ID[u] for u in names], device=ally_types.device)
+    base = task.n_agents + 1
+    counts = (ally_types[:, :, None] == ids).sum(1)  # [N, n_names]
+    weights = base ** torch.arange(len(names), device=ally_types.device)
+    key = (counts * weights).sum(1)
+    table = torch.full((base ** len(names),), -1, dtype=torch.long, device=ally_types.device)
+    for i, comp in enumerate(comps):
+        table[sum(comp.count(u) * base**j for j, u in enumerate(names))] = i
+    return table[key]
+
+
+def draw_teams(task: Task, n: int, gen: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+    """Ally [N, A] and enemy [N, E] type ids, enemies in SC2 creation (team list) order."""
+    dev = gen.device
+    a, e = task.n_agents, task.n_enemies
+    teams = task.teams
+    if isinstance(teams, Combinations):
+        table = torch.tensor([[TYPE_ID[u] for u in c] for c in teams.combos], device=dev)  # [C, A]
+        team = table[_categorical(teams.weights, n, gen)]
+        team = team.gather(1, _rand(gen, n, a).argsort(1))  # TRAMA shuffles the list; enemies copy it
+        return team, team[:, :e].clone()
+    if isinstance(teams, FixedTeams):
+        allies = torch.tensor([TYPE_ID[u] for u, _, _ in teams.allies], device=dev).expand(n, a)
+        enemies = torch.tensor([TYPE_ID[u] for u, _, _ in teams.enemies], device=dev).expand(n, e)
+        return allies.clone(), enemies.clone()
+    team = _weighted(teams, n, a, gen)
+    if e <= a:
+        return team, team[:, :e].clone()
+    return team, torch.cat([team, _weighted(teams, n, e - a, gen)], 1)
+
+
+def _weighted(teams: WeightedTeams, n: int, size: int, gen: torch.Generator) -> torch.Tensor:
+    ids = torch.tensor([TYPE_ID[u] for u in teams.unit_types], device=gen.device)
+    exc = torch.tensor([u in teams.exceptions for u in teams.unit_types], device=gen.device)
+    draw = _categorical(teams.weights, n * size, gen).view(n, size)
+    redo = exc[draw].all(1) if teams.exceptions else torch.zeros(n, dtype=torch.bool, device=gen.device)
+    while bool(redo.any()):  # SMACv2 resamples a team made only of exception units (rounds, not envs)
+        fresh = _categorical(teams.weights, int(redo.sum()) * size, gen).view(-1, size)
+        draw[redo] = fresh
+        redo = exc[draw].all(1)
+    return ids[draw]
+
+
+def draw_starts(task: Task, n: int, gen: torch.Generator) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Anchor points before spreading: allies [N, A, 2], enemies [N, E, 2], reflect flag [N] bool."""
+    dev = gen.device
+    a, e = task.n_agents, task.n_enemies
+    if task.starts is None:
+        teams = task.teams
+        assert isinstance(teams, FixedTeams)
+        allies = torch.tensor([[x, y] for _, x, y in teams.allies], device=dev).expand(n, a, 2).clone()
+        enemies = torch.tensor([[x, y] for _, x, y in teams.enemies], device=dev).expand(n, e, 2).clone()
+        return allies, enemies, torch.zeros(n, dtype=torch.bool, device=dev)
+    ratio = task.starts.dist_ratio
+    reflect = _rand(gen, n) < task.starts.p_reflect  # SMACv2: u > p -> surrounded, so p is P(reflect)
+
+    # Reflect: allies uniform in [16 - 16r, 15) x [16 - 16r, 16 + 16r); enemy i mirrors ally i in x.
+    lo = CENTRE - CENTRE * ratio
+    ax = lo + _rand(gen, n, a) * (CENTRE - 1.0 - lo)
+    ay = lo + _rand(gen, n, a) * (2 * CENTRE * ratio)
+    r_allies = torch.stack([ax, ay], -1)
+    r_enemies = torch.stack([MAP_SIZE - ax, ay], -1)[:, :e]
+    if e > a:  # extra enemies uniform on the enemy half
+        ex = CENTRE + _rand(gen, n, e - a) * (CENTRE * ratio)
+        ey = lo + _rand(gen, n, e - a) * (2 * CENTRE * ratio)
+        r_enemies = torch.cat([r_enemies, torch.stack([ex, ey], -1)], 1)
+
+    # Surrounded: allies at the centre; 1-4 enemy groups on distinct diagonals, each at
+    # t * (centre +- 2) + (1 - t) * corner, corners at centre +- 16r (r = 0.5: TRAMA's compression).
+    s_allies = torch.full((n, a, 2), CENTRE, device=dev)
+    n_groups = 1 + (_rand(gen, n) * 4).long().clamp(max=3)  # [N] uniform on {1..4}
+    group = (_rand(gen, n, e) * n_groups[:, None]).long().clamp(max=3)  # multinomial(E, uniform) per enemy
+    diag_of_group = _rand(gen, n, 4).argsort(1)  # distinct diagonals, drawn without replacement
+    t = _rand(gen, n, 4)
+    diag = diag_of_group.gather(1, group)  # [N, E]
+    sign = torch.tensor(DIAGONALS, device=dev)[diag]  # [N, E, 2]
+    tg = t.gather(1, group)[..., None]
+    s_enemies = tg * (CENTRE + 2.0 * sign) + (1.0 - tg) * (CENTRE + CENTRE * ratio * sign)
+
+    pick = reflect[:, None, None]
+    return torch.where(pick, r_allies, s_allies), torch.where(pick, r_enemies, s_enemies), reflect
+
+
+def spread(points: torch.Tensor) -> torch.Tensor:
+    """[N, K, 2] -> [N, K, 2]: units sharing an exact point are laid on a sunflower around it.
+
+    SC2 spreads coincident spawns; this is a deterministic stand-in (the k-th unit on a point goes
+    to radius SPREAD_SPACING * sqrt(k), angle k * golden angle), so the first unit keeps the point.
+    """
+    k = points.shape[1]
+    same = (points[:, :, None, :] == points[:, None, :, :]).all(-1)  # [N, K, K]
+    earlier = torch.ones(k, k, dtype=torch.bool, device=points.device).tril(-1)
+    rank = (same & earlier).sum(-1).float()  # [N, K] how many earlier units share my point
+    angle = rank * GOLDEN_ANGLE
+    offset = torch.stack([angle.cos(), angle.sin()], -1) * (SPREAD_SPACING * rank.sqrt())[..., None]
+    return (points + offset).clamp(0.5, MAP_SIZE - 0.5)
+
+
+def agent_order(types: torch.Tensor, pos: torch.Tensor) -> torch.Tensor:
+    """[N, A] permutation sorting allies by (type id, x, y) ascending, as SMACv2 assigns agent ids."""
+    order = pos[..., 1].sort(dim=1, stable=True).indices
+    for key in (pos[..., 0], types.float()):
+        order = order.gather(1, key.gather(1, order).sort(dim=1, stable=True).indices)
+    return order
+
+
+def draw_spawn(task: Task, n: int, gen: torch.Generator, table: UnitTable) -> Spawn:
+    """N fresh episodes of `task`: teams, start positions, agent order, full health."""
+    allies, enemies = draw_teams(task, n, gen)
+    a_pos, e_pos, reflect = draw_starts(task, n, gen)
+    comp = composition_ids(task, allies)
+    if task.starts is not None:
+        a_pos, e_pos = spread(a_pos), spread(e_pos)
+        order = agent_order(allies, a_pos)
+        allies, a_pos = allies.gather(1, order), a_pos.gather(1, order[..., None].expand(-1, -1, 2))
+    n_kinds = len(task.start_kinds)
+    task_id = comp * n_kinds + (reflect.long() if n_kinds == 2 else 0)
+    types = torch.cat([allies, enemies], 1)
+    return full_health(types, torch.cat([a_pos, e_pos], 1), task_id, table)
+
+
+def full_health(types: torch.Tensor, pos: torch.Tensor, task_id: torch.Tensor, table: UnitTable) -> Spawn:
+    """A Spawn with every unit at full HP and shields, weapons ready, medivacs at start energy."""
+    energy = torch.where(types == MEDIVAC, MEDIVAC_START_ENERGY, 0.0)
+    return Spawn(types=types, pos=pos, hp=table.hp[types], shield=table.shield[types],
+                 cooldown=torch.zeros_like(pos[..., 0]), energy=energy, task_id=task_id)

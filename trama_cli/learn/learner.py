@@ -1,0 +1,166 @@
+"""The value-factorisation learner: double-Q one-step TD on Q_tot, one update per call.
+
+Shapes: B episodes, T transitions (T+1 observation slots), A agents, n actions.
+The pure functions below are the maths (tested on hand-computed batches); `QLearner` wires them to the
+agent, the mixer, the method's hooks, the optimiser and the target networks.
+"""
+
+from __future__ import annotations
+
+import copy
+from typing import Any
+
+import torch
+import torch.nn.functional as F
+
+from trama_cli.config import LearnerConfig
+from trama_cli.learn.episodes import Episodes
+from trama_cli.learn.methods import Method
+from trama_cli.nets.agent import RNNAgent, build_agent_inputs
+from trama_cli.nets.mixers import Mixer
+
+
+def chosen_q(q: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+    """q [B, T, A, n], actions [B, T, A] long -> Q_i(a_i) [B, T, A]."""
+    return q.gather(-1, actions.unsqueeze(-1)).squeeze(-1)
+
+
+def bootstrap_values(
+    q_online_next: torch.Tensor, q_target_next: torch.Tensor, avail_next: torch.Tensor, double_q: bool
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Per-agent bootstrap values at t+1.
+
+    q_online_next, q_target_next [B, T, A, n], avail_next [B, T, A, n] bool ->
+    (Q^-_i(a*) [B, T, A], max_a Q^-_i [B, T, A], a* [B, T, A]); a* = argmax of the online net over
+    available actions (double Q) or of the target net.
+    """
+    masked_target = q_target_next.masked_fill(~avail_next, -1e7)
+    if double_q:
+        best = q_online_next.detach().masked_fill(~avail_next, -1e7).argmax(dim=-1)
+    else:
+        best = masked_target.argmax(dim=-1)
+    return chosen_q(masked_target, best), masked_target.max(dim=-1).values, best
+
+
+def td_targets(reward: torch.Tensor, terminated: torch.Tensor, q_tot_next: torch.Tensor, gamma: float) -> torch.Tensor:
+    """y_t = r_t + gamma (1 - terminated_t) Q^-_tot(t+1); all [B, T]."""
+    return reward + gamma * (1.0 - terminated.float()) * q_tot_next
+
+
+def masked_td_loss(q_tot: torch.Tensor, targets: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Mean squared TD error over real transitions only. q_tot, targets, mask [B, T] -> (loss, |td| mean)."""
+    m = mask.float()
+    n = m.sum().clamp(min=1.0)
+    td = (q_tot - targets.detach()) * m  # padded steps contribute exactly zero
+    return td.pow(2).sum() / n, td.abs().sum() / n
+
+
+class QLearner:
+    """Online + target agent and mixer, one RMSprop over agent, mixer and the method's RL modules."""
+
+    def __init__(self, agent: RNNAgent, mixer: Mixer, method: Method, cfg: LearnerConfig) -> None:
+        self.agent = agent
+        self.mixer = mixer
+        self.method = method
+        self.cfg = cfg
+        self.target_agent = copy.deepcopy(agent).requires_grad_(False)
+        self.target_mixer = copy.deepcopy(mixer).requires_grad_(False)
+        self.params = list(agent.parameters()) + list(mixer.parameters())
+        for module in method.rl_modules():
+            self.params += list(module.parameters())
+        self.optimiser = torch.optim.RMSprop(self.params, lr=cfg.lr, alpha=cfg.optim_alpha, eps=cfg.optim_eps)
+        self.last_target_update_episode = 0
+        self.updates = 0
+
+    def update(self, batch: Episodes, episode: int) -> dict[str, float]:
+        """One gradient step on `batch`; `episode` = episodes collected so far (target-copy schedule)."""
+        n_actions = self.agent.n_actions
+        b, t = batch.actions.shape[:2]
+        # Previous actions, shifted right by one step: -1 (no action) at t = 0.
+        last = torch.cat([torch.full_like(batch.actions[:, :1], -1), batch.actions], dim=1)  # [B, T+1, A]
+        base = build_agent_inputs(batch.obs, last, n_actions)  # [B, T+1, A, F]
+        inputs = self._with_extra(batch, base, target=False)
+        target_inputs = self._with_extra(batch, base, target=True)
+
+        a = batch.actions.shape[2]
+        h0 = self.agent.initial_state(b * a).view(b, a, self.agent.hidden_dim)
+        q, _ = self.agent.unroll(inputs, h0)  # [B, T+1, A, n]
+        with torch.no_grad():
+            q_target, _ = self.target_agent.unroll(target_inputs, h0)
+
+        mask = batch.filled  # [B, T]
+        # Padded slots have no available action; let them "have" no-op so no -1e7 values leak into sums.
+        avail = batch.avail.clone()
+        avail[..., 0] |= ~avail.any(dim=-1)
+        q_taken = chosen_q(q[:, :-1], batch.actions)  # [B, T, A]
+        q_max = q[:, :-1].detach().masked_fill(~avail[:, :-1], -1e7).max(dim=-1).values
+        actions_onehot = F.one_hot(batch.actions, n_actions).float()
+        rows = b * t
+        state_now = batch.state[:, :-1].reshape(rows, -1)
+        q_tot, aux = self.mixer(
+            q_taken.reshape(rows, a), state_now, actions_onehot.reshape(rows, a, n_actions), q_max.reshape(rows, a)
+        )
+        with torch.no_grad():
+            tq_chosen, tq_max, best = bootstrap_values(q[:, 1:], q_target[:, 1:], avail[:, 1:], self.cfg.double_q)
+            best_onehot = F.one_hot(best, n_actions).float()
+            q_tot_next, _ = self.target_mixer(
+                tq_chosen.reshape(rows, a),
+                batch.state[:, 1:].reshape(rows, -1),
+                best_onehot.reshape(rows, a, n_actions),
+                tq_max.reshape(rows, a),
+            )
+            targets = td_targets(batch.reward, batch.terminated, q_tot_next.view(b, t), self.cfg.gamma)
+        td_loss, td_abs = masked_td_loss(q_tot.view(b, t), targets, mask)
+        loss = td_loss + aux
+        extra_loss, extra_metrics = self.method.extra_loss(batch, base, mask)
+        if extra_loss is not None:
+            loss = loss + extra_loss
+
+        self.optimiser.zero_grad(set_to_none=True)
+        loss.backward()
+        grad_norm = torch.nn.utils.clip_grad_norm_(self.params, self.cfg.grad_norm_clip)
+        self.optimiser.step()
+        self.updates += 1
+
+        if episode - self.last_target_update_episode >= self.cfg.target_update_interval_episodes:
+            self.update_targets()
+            self.last_target_update_episode = episode
+        m = mask.float()
+        metrics = {
+            "td_loss": float(td_loss.detach()),
+            "loss": float(loss.detach()),
+            "grad_norm": float(grad_norm),
+            "td_error_abs": float(td_abs),
+            "q_taken_mean": float((q_taken.detach().mean(-1) * m).sum() / m.sum().clamp(min=1)),
+            "target_mean": float((targets * m).sum() / m.sum().clamp(min=1)),
+        }
+        metrics.update(extra_metrics)
+        return metrics
+
+    def _with_extra(self, batch: Episodes, base: torch.Tensor, target: bool) -> torch.Tensor:
+        extra = self.method.learn_extra(batch, base, target=target)
+        return base if extra is None else torch.cat([base, extra], dim=-1)
+
+    def update_targets(self) -> None:
+        self.target_agent.load_state_dict(self.agent.state_dict())
+        self.target_mixer.load_state_dict(self.mixer.state_dict())
+
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "agent": self.agent.state_dict(),
+            "mixer": self.mixer.state_dict(),
+            "target_agent": self.target_agent.state_dict(),
+            "target_mixer": self.target_mixer.state_dict(),
+            "optimiser": self.optimiser.state_dict(),
+            "last_target_update_episode": self.last_target_update_episode,
+            "updates": self.updates,
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.agent.load_state_dict(state["agent"])
+        self.mixer.load_state_dict(state["mixer"])
+        self.target_agent.load_state_dict(state["target_agent"])
+        self.target_mixer.load_state_dict(state["target_mixer"])
+        self.optimiser.load_state_dict(state["optimiser"])
+        self.last_target_update_episode = int(state["last_target_update_episode"])
+        self.updates = int(state["updates"])

@@ -1,0 +1,180 @@
+"""Learning methods: the value-factorisation baselines and the hook contract TRAMA overrides.
+
+A `Method` owns what differs between methods: which mixer, an optional extra agent input, extra networks
+and losses, extra buffer fields, and loop hooks. The learner and the training loop call the hooks below at
+fixed points; every default is a no-op, so VDN/QMIX/QPLEX are just "which mixer". Methods are built from
+one visible name -> constructor map, METHODS ("trama" is added there by the TRAMA module).
+
+Hook points (where they are called):
+- `extra_dim`, `rollout_begin`, `rollout_step`: runner, every step; supply `extra` [B, A, E] for the
+  agent input and per-step buffer fields (TRAMA: sampled class per agent).
+- `learn_extra`: learner, the same `extra` over a whole batch [B, T+1, A, E] (online and target nets).
+- `rl_modules`: extra networks trained by the RL optimiser (and clipped with it).
+- `extra_loss`: learner, added to the TD loss (TRAMA: 0.1 x predictor cross-entropy).
+- `buffer_fields`: extra per-episode / per-step buffer fields (label -1 = none, code sequences ...).
+- `on_episodes_stored`, `before_update`, `after_update`: loop, after a round is stored (clustering), before
+  and after each learner update (own optimisers, e.g. the VQ-VAE).
+- `test_metrics`, `eval_columns`: extra test-run metrics and per-episode evaluation columns.
+- `state_dict` / `load_state_dict`: a method's extra state in checkpoints (symmetric).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+from torch import nn
+
+from trama_cli.config import Config
+from trama_cli.errors import UserError
+from trama_cli.learn.episodes import BufferField, Episodes
+from trama_cli.nets.mixers import Mixer, QMixer, QPLEXMixer, VDNMixer
+
+
+@dataclass(frozen=True)
+class EnvSpec:
+    """Shapes a method and its networks are built for (from the env's SMACv2-style env_info)."""
+
+    n_agents: int
+    n_actions: int
+    obs_dim: int
+    state_dim: int
+    episode_limit: int
+    unit_dim: int
+    """Per-agent state features at the start of the state (QPLEX attention keys)."""
+
+    @classmethod
+    def from_env_info(cls, info: dict[str, Any]) -> EnvSpec:
+        return cls(
+            n_agents=int(info["n_agents"]),
+            n_actions=int(info["n_actions"]),
+            obs_dim=int(info["obs_shape"]),
+            state_dim=int(info["state_shape"]),
+            episode_limit=int(info["episode_limit"]),
+            unit_dim=len(info["agent_features"]),
+        )
+
+
+@dataclass
+class RolloutContext:
+    """What the runner tells `rollout_step`: the step index and which envs are still running."""
+
+    t: int
+    running: torch.Tensor  # [B] bool
+    test: bool
+
+
+class Method:
+    """Base: a value-factorisation method given by its mixer; every hook is a no-op."""
+
+    name = "base"
+    extra_dim = 0
+
+    def __init__(self, cfg: Config, spec: EnvSpec, generator: torch.Generator) -> None:
+        self.cfg = cfg
+        self.spec = spec
+        self.generator = generator
+
+    def build_mixer(self) -> Mixer:
+        raise NotImplementedError
+
+    # --- networks, losses, buffer --------------------------------------------------------------------------
+    def rl_modules(self) -> list[nn.Module]:
+        return []
+
+    def buffer_fields(self) -> dict[str, BufferField]:
+        return {}
+
+    def learn_extra(self, batch: Episodes, inputs: torch.Tensor, target: bool) -> torch.Tensor | None:
+        """inputs [B, T+1, A, F] (base agent inputs) -> extra [B, T+1, A, E] or None."""
+        return None
+
+    def extra_loss(
+        self, batch: Episodes, inputs: torch.Tensor, mask: torch.Tensor
+    ) -> tuple[torch.Tensor | None, dict[str, float]]:
+        """Loss added to the TD loss (same optimiser); mask [B, T] marks real transitions."""
+        return None, {}
+
+    # --- rollouts ------------------------------------------------------------------------------------------
+    def rollout_begin(self, n_envs: int, test: bool) -> Any:
+        return None
+
+    def rollout_step(
+        self, inputs: torch.Tensor, state: Any, ctx: RolloutContext
+    ) -> tuple[torch.Tensor | None, dict[str, torch.Tensor], Any]:
+        """inputs [B, A, F] -> (extra [B, A, E] or None, per-step buffer fields {name: [B, ...]}, new state)."""
+        return None, {}, state
+
+    # --- loop hooks ----------------------------------------------------------------------------------------
+    def on_episodes_stored(self, buffer: Any, slots: torch.Tensor, t_env: int, episode: int) -> dict[str, float]:
+        return {}
+
+    def before_update(self, batch: Episodes, t_env: int, episode: int) -> None:
+        return None
+
+    def after_update(self, batch: Episodes, t_env: int, episode: int, buffer: Any) -> dict[str, float]:
+        return {}
+
+    def test_metrics(self, episodes: Episodes) -> dict[str, float]:
+        return {}
+
+    def eval_columns(self, episodes: Episodes) -> dict[str, torch.Tensor]:
+        """Extra per-episode columns of `trama evaluate` ({column: [B]})."""
+        return {}
+
+    # --- checkpoints ---------------------------------------------------------------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        return {"generator": self.generator.get_state()}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.generator.set_state(state["generator"])
+
+
+class VDN(Method):
+    name = "vdn"
+
+    def build_mixer(self) -> Mixer:
+        return VDNMixer(self.spec.n_agents, self.spec.state_dim, self.spec.n_actions)
+
+
+class QMIX(Method):
+    name = "qmix"
+
+    def build_mixer(self) -> Mixer:
+        m = self.cfg.mixer
+        return QMixer(self.spec.n_agents, self.spec.state_dim, self.spec.n_actions, m.embed_dim, m.hypernet_embed)
+
+
+class QPLEX(Method):
+    name = "qplex"
+
+    def build_mixer(self) -> Mixer:
+        m = self.cfg.mixer
+        return QPLEXMixer(
+            self.spec.n_agents,
+            self.spec.state_dim,
+            self.spec.n_actions,
+            unit_dim=self.spec.unit_dim,
+            embed_dim=m.embed_dim,
+            hypernet_embed=m.hypernet_embed,
+            n_heads=m.n_heads,
+            n_kernels=m.n_kernels,
+            attention_reg_coef=m.attention_reg_coef,
+        )
+
+
+MethodFactory = Callable[[Config, EnvSpec, torch.Generator], Method]
+
+METHODS: dict[str, MethodFactory] = {"vdn": VDN, "qmix": QMIX, "qplex": QPLEX}
+
+
+def check_method(name: str) -> None:
+    if name not in METHODS:
+        raise UserError(f"unknown method {name!r}; choose one of: {', '.join(METHODS)}")
+
+
+def build_method(cfg: Config, spec: EnvSpec, generator: torch.Generator) -> Method:
+    check_method(cfg.method)
+    return METHODS[cfg.method](cfg, spec, generator)

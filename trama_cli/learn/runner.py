@@ -1,0 +1,127 @@
+"""Rollouts: B lock-step episodes on a batched env, epsilon-greedy (train) or greedy (test).
+
+All B envs are reset together and stepped until every episode has ended; an env that finished early is
+frozen by the env protocol and its remaining steps are padding (zeros, filled = False).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from trama_cli.envs.api import BatchedEnv
+from trama_cli.learn.episodes import Episodes
+from trama_cli.learn.methods import Method, RolloutContext
+from trama_cli.nets.agent import RNNAgent, build_agent_inputs, epsilon_greedy, greedy_actions
+
+
+@dataclass
+class EpisodeStats:
+    """Per-episode outcomes, each [B], taken at each episode's last step."""
+
+    returns: torch.Tensor  # float, undiscounted
+    won: torch.Tensor  # bool
+    lengths: torch.Tensor  # long
+    dead_allies: torch.Tensor  # long
+    dead_enemies: torch.Tensor  # long
+    task_ids: torch.Tensor  # long
+
+
+@torch.no_grad()
+def run_episodes(
+    env: BatchedEnv,
+    agent: RNNAgent,
+    method: Method,
+    *,
+    epsilon: float,
+    test: bool,
+    generator: torch.Generator,
+    timeout_is_terminal: bool = False,
+) -> tuple[Episodes, EpisodeStats]:
+    """One round of env.n_envs episodes; returns them padded to the longest, plus their outcomes."""
+    info = env.env_info
+    b, a, n = env.n_envs, int(info["n_agents"]), int(info["n_actions"])
+    limit = int(info["episode_limit"])
+    specs = method.buffer_fields()
+    step_fields = {k: s for k, s in specs.items() if s.per_step}
+
+    env.reset()
+    task_ids = env.task_ids().clone()
+    obs, state, avail = env.obs(), env.state(), env.avail_actions()
+    obs_seq = torch.zeros(b, limit + 1, a, obs.shape[-1])
+    state_seq = torch.zeros(b, limit + 1, state.shape[-1])
+    avail_seq = torch.zeros(b, limit + 1, a, n, dtype=torch.bool)
+    actions_seq = torch.zeros(b, limit, a, dtype=torch.long)
+    reward_seq = torch.zeros(b, limit)
+    terminated_seq = torch.zeros(b, limit, dtype=torch.bool)
+    fields_seq = {k: torch.full((b, limit + 1, *s.shape), s.fill, dtype=s.dtype) for k, s in step_fields.items()}
+    obs_seq[:, 0], state_seq[:, 0], avail_seq[:, 0] = obs, state, avail
+
+    h = agent.initial_state(b * a).view(b, a, -1)
+    last_actions = torch.full((b, a), -1, dtype=torch.long)
+    running = torch.ones(b, dtype=torch.bool)
+    lengths = torch.zeros(b, dtype=torch.long)
+    returns = torch.zeros(b)
+    won = torch.zeros(b, dtype=torch.bool)
+    dead_allies = torch.zeros(b, dtype=torch.long)
+    dead_enemies = torch.zeros(b, dtype=torch.long)
+    mstate = method.rollout_begin(b, test)
+
+    t = 0
+    while t < limit and bool(running.any()):
+        inputs = build_agent_inputs(obs, last_actions, n)
+        extra, step_values, mstate = method.rollout_step(inputs, mstate, RolloutContext(t, running.clone(), test))
+        if extra is not None:
+            inputs = torch.cat([inputs, extra], dim=-1)
+        q, h = agent.step(inputs, h)
+        if test:
+            actions = greedy_actions(q, avail)
+        else:
+            actions = epsilon_greedy(q, avail, epsilon, generator)
+        actions = torch.where(running[:, None], actions, 0)
+        for k, v in step_values.items():
+            fields_seq[k][running, t] = v[running].to(fields_seq[k].dtype)
+        result = env.step(actions)
+
+        was_running = running
+        ended = was_running & result.terminated
+        # Easy to get wrong: an episode cut by the time limit is not a true terminal, so its last
+        # transition still bootstraps (stored terminated = terminated and not episode_limit), unless
+        # the authors' behaviour (timeouts terminal) is asked for.
+        true_terminal = ended if timeout_is_terminal else ended & ~result.info["episode_limit"].bool()
+        actions_seq[:, t] = actions * was_running[:, None]
+        reward_seq[:, t] = result.reward * was_running
+        terminated_seq[:, t] = true_terminal
+        returns += result.reward * was_running
+        lengths += was_running.long()
+        won = torch.where(ended, result.info["battle_won"].bool(), won)
+        dead_allies = torch.where(ended, result.info["dead_allies"].long(), dead_allies)
+        dead_enemies = torch.where(ended, result.info["dead_enemies"].long(), dead_enemies)
+        running = was_running & ~result.terminated
+        last_actions = actions
+
+        obs, state, avail = env.obs(), env.state(), env.avail_actions()
+        # The post-step observation of every env that ran this step: next input, or the final one to bootstrap.
+        keep = was_running
+        obs_seq[keep, t + 1] = obs[keep]
+        state_seq[keep, t + 1] = state[keep]
+        avail_seq[keep, t + 1] = avail[keep]
+        t += 1
+
+    steps = t
+    filled = torch.arange(steps)[None, :] < lengths[:, None]
+    episodes = Episodes(
+        obs=obs_seq[:, : steps + 1],
+        state=state_seq[:, : steps + 1],
+        avail=avail_seq[:, : steps + 1],
+        actions=actions_seq[:, :steps],
+        reward=reward_seq[:, :steps],
+        terminated=terminated_seq[:, :steps],
+        filled=filled,
+        lengths=lengths,
+        task_ids=task_ids,
+        fields={k: v[:, : steps + 1] for k, v in fields_seq.items()},
+    )
+    stats = EpisodeStats(returns, won, lengths, dead_allies, dead_enemies, task_ids)
+    return episodes, stats

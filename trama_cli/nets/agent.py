@@ -1,0 +1,95 @@
+"""The parameter-shared recurrent Q-network and epsilon-greedy action selection.
+
+Input per agent and step = [obs, last-action one-hot, agent-id one-hot, extra] -> 64 -> ReLU -> GRU(64)
+-> n_actions. `extra` is a method's per-agent vector (TRAMA's 32-d class representation g; empty for
+the baselines). The recurrence never depends on Q-values, so a whole batch of sequences is unrolled by
+one `nn.GRU` call; the hidden state is always passed in and returned, nothing is cached on the module.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+
+def agent_input_dim(obs_dim: int, n_actions: int, n_agents: int, extra_dim: int = 0) -> int:
+    return obs_dim + n_actions + n_agents + extra_dim
+
+
+def build_agent_inputs(
+    obs: torch.Tensor, last_actions: torch.Tensor, n_actions: int, extra: torch.Tensor | None = None
+) -> torch.Tensor:
+    """Concatenate the agent inputs over any leading dims.
+
+    obs [..., A, F] float, last_actions [..., A] long (-1 = none, e.g. at t=0), extra [..., A, E] or None
+    -> [..., A, F + n_actions + A + E].
+    """
+    n_agents = obs.shape[-2]
+    # -1 (no previous action) becomes an all-zero one-hot.
+    onehot = F.one_hot(last_actions.clamp(min=0).long(), n_actions).to(obs.dtype)
+    onehot = onehot * (last_actions >= 0).unsqueeze(-1).to(obs.dtype)
+    ids = torch.eye(n_agents, dtype=obs.dtype, device=obs.device).expand(*obs.shape[:-1], n_agents)
+    parts = [obs, onehot, ids]
+    if extra is not None:
+        parts.append(extra.to(obs.dtype))
+    return torch.cat(parts, dim=-1)
+
+
+class RNNAgent(nn.Module):
+    """Q_i(tau, .) for every agent, shared parameters; the agent id one-hot in the input tells agents apart."""
+
+    def __init__(self, input_dim: int, n_actions: int, hidden_dim: int = 64) -> None:
+        super().__init__()
+        self.input_dim = input_dim
+        self.hidden_dim = hidden_dim
+        self.n_actions = n_actions
+        self.fc1 = nn.Linear(input_dim, hidden_dim)
+        self.rnn = nn.GRU(hidden_dim, hidden_dim, batch_first=True)
+        self.fc2 = nn.Linear(hidden_dim, n_actions)
+
+    def initial_state(self, n: int, device: torch.device | str = "cpu") -> torch.Tensor:
+        return torch.zeros(n, self.hidden_dim, device=device)
+
+    def unroll(self, inputs: torch.Tensor, h0: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """inputs [B, T, A, F], h0 [B, A, H] -> (q [B, T, A, n_actions], h_T [B, A, H])."""
+        if inputs.shape[-1] != self.input_dim:
+            raise ValueError(f"agent input has {inputs.shape[-1]} features, expected {self.input_dim}")
+        b, t, a, f = inputs.shape
+        # [B, T, A, F] -> [B*A, T, F]: one GRU call over all sequences.
+        x = F.relu(self.fc1(inputs.permute(0, 2, 1, 3).reshape(b * a, t, f)))
+        out, h_t = self.rnn(x, h0.reshape(1, b * a, self.hidden_dim))
+        q = self.fc2(out).reshape(b, a, t, self.n_actions).permute(0, 2, 1, 3)
+        return q, h_t.reshape(b, a, self.hidden_dim)
+
+    def step(self, inputs: torch.Tensor, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """One step: inputs [B, A, F], h [B, A, H] -> (q [B, A, n_actions], h' [B, A, H])."""
+        q, h_next = self.unroll(inputs.unsqueeze(1), h)
+        return q.squeeze(1), h_next
+
+
+def epsilon_at(t_env: int, start: float, finish: float, anneal_steps: int) -> float:
+    """Linear anneal from `start` to `finish` over `anneal_steps` env steps, then constant."""
+    frac = min(max(t_env, 0) / anneal_steps, 1.0)
+    return start + frac * (finish - start)
+
+
+def greedy_actions(q: torch.Tensor, avail: torch.Tensor) -> torch.Tensor:
+    """q [..., n], avail [..., n] bool -> [...] long: argmax over available actions."""
+    return q.masked_fill(~avail, float("-inf")).argmax(dim=-1)
+
+
+def epsilon_greedy(
+    q: torch.Tensor, avail: torch.Tensor, epsilon: float, generator: torch.Generator
+) -> torch.Tensor:
+    """q [B, A, n], avail [B, A, n] bool -> actions [B, A] long.
+
+    With probability epsilon an agent picks uniformly among its available actions, else greedily.
+    Random numbers are drawn for every agent at every call, so the stream does not depend on epsilon.
+    """
+    greedy = greedy_actions(q, avail)
+    explore = torch.rand(q.shape[:-1], generator=generator, device=q.device) < epsilon
+    # Uniform over available actions: random scores on available ones, argmax.
+    scores = torch.rand(q.shape, generator=generator, device=q.device).masked_fill(~avail, -1.0)
+    random_actions = scores.argmax(dim=-1)
+    return torch.where(explore, random_actions, greedy)

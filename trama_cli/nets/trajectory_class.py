@@ -1,0 +1,157 @@
+"""TRAMA's class networks: predictor pi_zeta, class representation f_g, trajectory classifier f_psi.
+
+Shapes: B episodes (or envs), T timesteps, A agents, F per-agent input width
+([obs, last action one-hot, agent id one-hot]), H predictor GRU width, K = n_cl, d = latent_dim.
+No module keeps hidden state: recurrent calls take h and return the next h.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+
+class ClassPredictor(nn.Module):
+    """pi_zeta: per-agent Linear(F -> H) -> ReLU -> GRU(H) -> Linear(H -> K) logits, shared by agents."""
+
+    def __init__(self, input_dim: int, n_cl: int, *, hidden_dim: int = 64) -> None:
+        super().__init__()
+        self.input_dim, self.n_cl, self.hidden_dim = input_dim, n_cl, hidden_dim
+        self.fc_in = nn.Linear(input_dim, hidden_dim)
+        self.gru = nn.GRU(hidden_dim, hidden_dim, batch_first=True)
+        self.fc_out = nn.Linear(hidden_dim, n_cl)
+
+    def initial_hidden(self, batch: int, n_agents: int, device: torch.device | None = None) -> torch.Tensor:
+        """Zeros [B, A, H]: the hidden state at an episode's start."""
+        return torch.zeros(batch, n_agents, self.hidden_dim, device=device)
+
+    def _check(self, x: torch.Tensor, h: torch.Tensor | None, dims: int) -> None:
+        if x.dim() != dims or x.shape[-1] != self.input_dim:
+            want = "[B, T, A, F]" if dims == 4 else "[B, A, F]"
+            raise ValueError(f"input must be {want} with F={self.input_dim} (got shape {tuple(x.shape)})")
+        B, A = x.shape[0], x.shape[-2]
+        if h is not None and h.shape != (B, A, self.hidden_dim):
+            raise ValueError(f"hidden state must be [{B}, {A}, {self.hidden_dim}] (got {tuple(h.shape)})")
+
+    def forward(self, x: torch.Tensor, h0: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """Unroll over a whole batch in one GRU call: x [B, T, A, F], h0 [B, A, H] (None = zeros)
+        -> logits [B, T, A, K], h_T [B, A, H]."""
+        self._check(x, h0, 4)
+        B, T, A, _ = x.shape
+        seq = F.relu(self.fc_in(x)).permute(0, 2, 1, 3).reshape(B * A, T, self.hidden_dim)  # [B*A, T, H]
+        h = None if h0 is None else h0.reshape(1, B * A, self.hidden_dim)
+        out, h_T = self.gru(seq, h)  # [B*A, T, H], [1, B*A, H]
+        logits = self.fc_out(out).reshape(B, A, T, self.n_cl).permute(0, 2, 1, 3)  # [B, T, A, K]
+        return logits, h_T.reshape(B, A, self.hidden_dim)
+
+    def step(self, x: torch.Tensor, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """One rollout step: x [B, A, F], h [B, A, H] -> logits [B, A, K], next h [B, A, H]."""
+        self._check(x, h, 3)
+        logits, h_next = self(x[:, None], h)
+        return logits[:, 0], h_next
+
+
+def select_class(
+    logits: torch.Tensor, *, greedy: bool, generator: torch.Generator | None = None
+) -> torch.Tensor:
+    """Class per agent from logits [..., K] -> [...] long: a sample from the softmax during training
+    rollouts, the argmax at test (paper §3.3)."""
+    if greedy:
+        return logits.argmax(-1)
+    probs = torch.softmax(logits.detach().float(), -1).reshape(-1, logits.shape[-1])
+    return torch.multinomial(probs.cpu(), 1, generator=generator).reshape(logits.shape[:-1]).to(logits.device)
+
+
+def predictor_loss(
+    logits: torch.Tensor, labels: torch.Tensor, mask: torch.Tensor, *, reduction: str = "episode_sum"
+) -> torch.Tensor:
+    """Cross-entropy of pi_zeta against each episode's label over valid (t, agent).
+
+    logits [B, T, A, K]; labels [B] long (-1 = no label: the episode is left out); mask [B, T] or [B, T, A].
+    "episode_sum": sum over valid (t, agent), divided by B (paper Eq. 9, B = all episodes in the batch);
+    "mean": mean over valid (episode, t, agent) entries (released code). Zero when nothing is labelled.
+    """
+    B, T, A, K = logits.shape
+    if labels.shape != (B,):
+        raise ValueError(f"labels must be [{B}] (got {tuple(labels.shape)})")
+    if mask.shape == (B, T):
+        mask = mask[..., None].expand(B, T, A)
+    if mask.shape != (B, T, A):
+        raise ValueError(f"mask must be [{B}, {T}] or [{B}, {T}, {A}] (got {tuple(mask.shape)})")
+    target = labels[:, None, None].expand(B, T, A)
+    valid = mask & (target >= 0)  # [B, T, A]
+    ce = F.cross_entropy(logits.reshape(-1, K), target.clamp(min=0).reshape(-1), reduction="none").reshape(
+        B, T, A
+    )
+    ce = ce * valid.to(ce.dtype)
+    if reduction == "episode_sum":
+        return ce.sum() / B
+    if reduction == "mean":
+        return ce.sum() / valid.sum().clamp(min=1)
+    raise ValueError(f"reduction must be 'episode_sum' or 'mean' (got {reduction!r})")
+
+
+def predictor_accuracy(logits: torch.Tensor, labels: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Share of valid agents whose argmax class equals the episode label, per timestep:
+    logits [B, T, A, K], labels [B], mask [B, T] -> [T] (NaN where no valid agent). For test/pred_acc_t*."""
+    B, T, A, _ = logits.shape
+    hit = (logits.argmax(-1) == labels[:, None, None]).float()  # [B, T, A]
+    valid = (mask[..., None].expand(B, T, A) & (labels[:, None, None] >= 0)).float()
+    n = valid.sum((0, 2))
+    return torch.where(n > 0, (hit * valid).sum((0, 2)) / n.clamp(min=1), torch.full_like(n, float("nan")))
+
+
+class ClassRepresentation(nn.Module):
+    """g = f_g(one_hot(k)): one-hot -> 32 -> ReLU -> 32 ("mlp"), or the one-hot itself ("one_hot" ablation).
+
+    frozen=True keeps f_g at its random initialisation (released code): no parameter takes a gradient.
+    """
+
+    def __init__(self, n_cl: int, *, dim: int = 32, mode: str = "mlp", frozen: bool = False) -> None:
+        super().__init__()
+        if mode not in ("mlp", "one_hot"):
+            raise ValueError(f"mode must be 'mlp' or 'one_hot' (got {mode!r})")
+        self.n_cl, self.mode, self.frozen = n_cl, mode, frozen
+        self.net = (
+            nn.Sequential(nn.Linear(n_cl, dim), nn.ReLU(), nn.Linear(dim, dim)) if mode == "mlp" else None
+        )
+        self.out_dim = dim if mode == "mlp" else n_cl
+        if frozen and self.net is not None:
+            self.net.requires_grad_(False)
+
+    def forward(self, k: torch.Tensor) -> torch.Tensor:
+        """k [...] long in [0, K) -> g [..., out_dim]."""
+        one_hot = F.one_hot(k, self.n_cl).float()
+        if self.net is None:
+            return one_hot
+        g = self.net(one_hot)
+        return g.detach() if self.frozen else g
+
+
+class TrajectoryClassifier(nn.Module):
+    """f_psi: trajectory embedding [.., d] -> 64 -> ReLU -> 32 -> ReLU -> K logits.
+
+    Inputs are standardised by a fixed (mean, std) set by the trainer from its training embeddings,
+    because sum embeddings (paper Eq. 6) grow with episode length and would otherwise saturate the MLP.
+    """
+
+    def __init__(self, latent_dim: int, n_cl: int) -> None:
+        super().__init__()
+        self.latent_dim, self.n_cl = latent_dim, n_cl
+        self.net = nn.Sequential(
+            nn.Linear(latent_dim, 64), nn.ReLU(), nn.Linear(64, 32), nn.ReLU(), nn.Linear(32, n_cl)
+        )
+        self.register_buffer("in_mean", torch.zeros(latent_dim))
+        self.register_buffer("in_std", torch.ones(latent_dim))
+
+    def set_input_stats(self, embeddings: torch.Tensor) -> None:
+        self.in_mean.copy_(embeddings.mean(0))
+        self.in_std.copy_(embeddings.std(0, unbiased=False).clamp(min=1e-6))
+
+    def forward(self, e: torch.Tensor) -> torch.Tensor:
+        if e.shape[-1] != self.latent_dim:
+            raise ValueError(
+                f"embedding must end in latent_dim={self.latent_dim} (got shape {tuple(e.shape)})"
+            )
+        return self.net((e - self.in_mean) / self.in_std)

@@ -1,0 +1,138 @@
+"""Training the trajectory classifier f_psi after each clustering, and labelling unlabelled episodes.
+
+The classifier and its Adam state persist across clusterings (released code); they are rebuilt only when
+n_cl changes (adaptive n_cl), since the output layer no longer fits.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from contextlib import contextmanager
+from typing import Any
+
+import torch
+import torch.nn.functional as F
+
+from trama_cli.nets.trajectory_class import TrajectoryClassifier
+
+
+@contextmanager
+def _one_thread() -> Iterator[None]:
+    # f_psi is a 4 -> 64 -> 32 -> K MLP: intra-op threads only add synchronisation, and on a busy
+    # 2-core machine they made 300 full-batch steps 20x slower (23 s vs 1.2 s).
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
+class ClassifierTrainer:
+    """Owns f_psi and its optimiser. `fit` after every accepted clustering; `predict` for new episodes."""
+
+    def __init__(
+        self,
+        latent_dim: int,
+        *,
+        lr: float = 1e-3,
+        epochs: int | None = 300,
+        batch_size: int | None = None,
+        seed: int = 0,
+    ) -> None:
+        self.latent_dim, self.lr, self.epochs, self.batch_size = latent_dim, lr, epochs, batch_size
+        self.seed = seed
+        self.model: TrajectoryClassifier | None = None  # None until the first clustering
+        self.optimizer: torch.optim.Adam | None = None
+        self.n_fits = 0
+
+    @property
+    def trained(self) -> bool:
+        return self.model is not None
+
+    def _build(self, n_cl: int) -> None:
+        # weights derive from (seed, n_cl) so a rebuild after an n_cl change is reproducible
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(self.seed * 1009 + n_cl)
+            self.model = TrajectoryClassifier(self.latent_dim, n_cl)
+        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=self.lr)
+
+    def fit(self, embeddings: torch.Tensor, labels: torch.Tensor, n_cl: int) -> float:
+        """Cross-entropy training on (embedding [M, d], label [M] long in [0, n_cl)); returns the mean loss
+        of the last epoch (logged as cluster/classifier_loss)."""
+        if (
+            embeddings.dim() != 2
+            or embeddings.shape[1] != self.latent_dim
+            or labels.shape != embeddings.shape[:1]
+        ):
+            raise ValueError(
+                f"expected embeddings [M, {self.latent_dim}] and labels [M] "
+                f"(got {tuple(embeddings.shape)} and {tuple(labels.shape)})"
+            )
+        if self.model is None or self.model.n_cl != n_cl:
+            self._build(n_cl)
+        assert self.model is not None
+        x, y = embeddings.detach().float(), labels.long()
+        M = x.shape[0]
+        batch = M if self.batch_size is None else min(self.batch_size, M)
+        epochs = self.epochs if self.epochs is not None else max(1, M // batch)
+        self.model.set_input_stats(x)
+        gen = torch.Generator().manual_seed(self.seed * 7919 + self.n_fits)
+        self.n_fits += 1
+        self.model.train()
+        with _one_thread():
+            return self._train(x, y, epochs, batch, gen)
+
+    def _train(
+        self, x: torch.Tensor, y: torch.Tensor, epochs: int, batch: int, gen: torch.Generator
+    ) -> float:
+        assert self.model is not None and self.optimizer is not None
+        # x [M, d], y [M]; one pass = a permutation cut into minibatches (full batch: no shuffling needed)
+        M, last = x.shape[0], 0.0
+        for _ in range(epochs):
+            order = torch.randperm(M, generator=gen) if batch < M else torch.arange(M)
+            total = 0.0
+            for start in range(0, M, batch):
+                idx = order[start : start + batch]
+                loss = F.cross_entropy(self.model(x[idx]), y[idx])
+                self.optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                self.optimizer.step()
+                total += loss.item() * idx.numel()
+            last = total / M
+        return last
+
+    @torch.no_grad()
+    def predict(self, embeddings: torch.Tensor) -> torch.Tensor:
+        """Argmax class [M] long of embeddings [M, d]; all -1 before the first fit."""
+        if self.model is None:
+            return torch.full(embeddings.shape[:1], -1, dtype=torch.long, device=embeddings.device)
+        self.model.eval()
+        return self.model(embeddings.float()).argmax(-1)
+
+    def fill_missing(self, labels: torch.Tensor, embeddings: torch.Tensor) -> torch.Tensor:
+        """Labels [B] with -1 entries replaced by the classifier's prediction from embeddings [B, d]
+        (paper Algorithm 1: episodes without a label get one from f_psi when sampled)."""
+        missing = labels < 0
+        if not bool(missing.any()) or self.model is None:
+            return labels
+        return torch.where(missing, self.predict(embeddings).to(labels.device), labels)
+
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "n_cl": None if self.model is None else self.model.n_cl,
+            "model": None if self.model is None else self.model.state_dict(),
+            "optimizer": None if self.optimizer is None else self.optimizer.state_dict(),
+            "n_fits": self.n_fits,
+            "seed": self.seed,
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.seed, self.n_fits = int(state["seed"]), int(state["n_fits"])
+        if state["n_cl"] is None:
+            self.model, self.optimizer = None, None
+            return
+        self._build(int(state["n_cl"]))
+        assert self.model is not None and self.optimizer is not None
+        self.model.load_state_dict(state["model"])
+        self.optimizer.load_state_dict(state["optimizer"])
