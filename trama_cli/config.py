@@ -70,9 +70,10 @@ class LearnerConfig:
     double_q: bool = True
     """Pick the bootstrap action with the online network, value it with the target network."""
 
-    timeout_is_terminal: bool = False
-    """False: an episode cut by the time limit still bootstraps (the standard time-limit rule). True: the
-    authors' code (SMACv2 with continuing_episode False stores timeouts as terminal)."""
+    timeout_is_terminal: bool = True
+    """True: an episode that hits the time limit is terminal, no bootstrap (the authors' code and every
+    PyMARL SMAC result: continuing_episode False; the paper is silent). False: the time-limit rule,
+    bootstrap from the last state (stored terminated = terminated and not episode_limit)."""
 
 
 @dataclass(frozen=True)

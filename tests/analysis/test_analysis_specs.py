@@ -1,4 +1,6 @@
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 from trama_cli.analysis.specs import ID_TOKEN, parse_steps, parse_task_spec, resolve_for_run
 from trama_cli.errors import UserError
@@ -46,3 +48,11 @@ def test_parse_steps_units():
     assert parse_steps("1M, 2.5M,500k,1234") == [1_000_000, 2_500_000, 500_000, 1234]
     with pytest.raises(UserError, match="bad t_env"):
         parse_steps("1G")
+
+
+@given(lo=st.integers(0, 30), width=st.integers(0, 10), short=st.booleans())
+def test_range_property(lo, width, short):
+    hi = lo + width
+    known = [f"t{i}" for i in range(50)]
+    spec = f"t{lo}..{hi}" if short else f"t{lo}..t{hi}"
+    assert parse_task_spec(spec, known) == [f"t{i}" for i in range(lo, hi + 1)]

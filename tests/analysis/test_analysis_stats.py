@@ -79,3 +79,11 @@ def test_bootstrap_mean_ci_per_point():
     lo, hi = stats.bootstrap_mean_ci(v, reps=2000)
     assert lo[0] == pytest.approx(0.0) and hi[0] == pytest.approx(2.0)  # draws are {0, 1, 2}
     assert lo[1] == hi[1] == 1.0
+
+
+def test_optimality_gap_hand_values_and_bootstrap_aggregate():
+    wins = np.array([[1.0, 0.5], [0.25, 1.0]])
+    assert stats.optimality_gap(wins) == pytest.approx(1 - (1 + 0.5 + 0.25 + 1) / 4)
+    assert stats.optimality_gap(np.array([2.0, 0.0]), gamma=1.0) == pytest.approx(0.5)  # scores above gamma clip
+    ci = stats.stratified_bootstrap_ci(wins, "optimality_gap", reps=500)
+    assert ci.estimate == pytest.approx(stats.optimality_gap(wins)) and ci.lower <= ci.estimate <= ci.upper

@@ -29,7 +29,7 @@ def test_writers_mark_best_and_state_statistic(tmp_path):
     assert "mean ± std across 2 models" in md
     assert "| a | 1.000±0.100 | **2.000**\\*±0.200 | - |" in md
     tex = t.to_latex()
-    assert "$\\boldsymbol{2.000}^*$$\\pm$0.200" in tex and "mean ± std across 2 models" in tex
+    assert "$\\boldsymbol{2.000}^*$$\\pm$0.200" in tex and "mean $\\pm$ std across 2 models" in tex
     paths = write_table(t, tmp_path, "ret")
     assert [p.name for p in paths] == ["ret.csv", "ret.md", "ret.tex"]
     df = pd.read_csv(paths[0])

@@ -118,7 +118,7 @@ def test_ood_eval_rerun_is_reproducible(runs, tmp_path, fake_eval):
     ("args", "fragment"),
     [((), "no run folders given"), (("--tasks", "ood1,ood9"), "unknown task 'ood9'"),
      (("--tasks", "ood1", "--episodes", "0"), "--episodes must be at least 1"),
-     (("--tasks", "ood1", "--threshold", "1.5"), "--threshold")],
+     (("--tasks", "ood1", "--threshold", "1.5"), "--threshold"), (("--episodes", "3"), "--tasks id,ood1..ood5")],
 )
 def test_bad_input_is_one_line_exit_2_and_writes_nothing(runs, tmp_path, fake_eval, args, fragment):
     out = tmp_path / "ood"

@@ -36,7 +36,8 @@ def non_empty_image(path: Path) -> bool:
 def runs(tmp_path):
     root = tmp_path / "runs"
     for seed in (1, 2):
-        rf.write_run(root, method="qmix", seed=seed, metrics=rf.trama_metrics(level=0.2 * seed))
+        qmix = rf.trama_metrics(level=0.2 * seed)
+        rf.write_run(root, method="qmix", seed=seed, metrics={k: qmix[k] for k in (schema.TEST_RETURN_MEAN, schema.TEST_WON_MEAN)})
         rf.write_run(root, method="trama", seed=seed, n_cl=4, metrics=rf.trama_metrics(level=0.3 * seed))
         rf.write_run(root, method="trama", label="trama+no-init", seed=seed, n_cl=4,
                      metrics=rf.trama_metrics(level=0.25 * seed))
@@ -104,13 +105,19 @@ def test_embedding_defaults_to_run_figures(tmp_path):
     df = pd.read_csv(run / "figures" / "embedding.csv")
     assert list(df.columns[:4]) == ["kind", "label", "pc1", "pc2"]
     assert (df["kind"] == "episode").sum() == 40 and (df["kind"] == "codebook").sum() == 16
+    # Given the cluster output folder itself, the figure still goes to the run's figures/.
+    (run / "figures" / "embedding.png").unlink()
+    assert invoke("plot", "embedding", run / "clusters" / "t_env_100000", "--pdf").exit_code == 0
+    assert (run / "figures" / "embedding.pdf").read_bytes()[:4] == b"%PDF"
 
 
 @pytest.mark.parametrize(
     ("args", "fragment"),
-    [(("bogus",), "unknown plot kind 'bogus'"), (("learning-curves",), "no run folders given"),
+    [(("bogus",), "unknown plot kind 'bogus'"), ((), "trama plot KIND"), (("learning-curves",), "no run folders given"),
      (("learning-curves", "{missing}"), "does not exist"),
-     (("clustering", "{qmix_only}"), "no 'cluster/preserved_ratio'"),
+     (("clustering", "{qmix_only}"), "no TRAMA runs among the 1 given"),
+     (("prediction-accuracy", "{trama_no_acc}"), "no 'test/pred_acc_t0'"),
+     (("clustering", "{trama_no_acc}"), "no 'cluster/preserved_ratio'"),
      (("embedding", "{qmix_only}"), "no `trama cluster` output"),
      (("ablation", "{two_tasks}"), "one task"),
      (("learning-curves", "{runs}", "--band", "iqr"), "unknown --band")],
@@ -118,7 +125,9 @@ def test_embedding_defaults_to_run_figures(tmp_path):
 def test_bad_input_one_line_exit_2(runs, tmp_path, args, fragment):
     qmix_only = rf.write_run(tmp_path / "other", method="qmix", metrics={schema.TEST_RETURN_MEAN: rf.ramp()})
     rf.write_run(tmp_path / "other", task="ood1", method="qmix", metrics={schema.TEST_RETURN_MEAN: rf.ramp()})
-    names = {"missing": tmp_path / "nope", "qmix_only": qmix_only, "two_tasks": tmp_path / "other", "runs": runs}
+    trama_no_acc = rf.write_run(tmp_path / "third", method="trama", metrics={schema.TEST_RETURN_MEAN: rf.ramp()})
+    names = {"missing": tmp_path / "nope", "qmix_only": qmix_only, "two_tasks": tmp_path / "other", "runs": runs,
+             "trama_no_acc": trama_no_acc}
     out = tmp_path / "out"
     res = invoke("plot", *[a.format(**names) for a in args], "--out", out)
     assert res.exit_code == 2

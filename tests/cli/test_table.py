@@ -100,8 +100,8 @@ def test_computational_costs_from_benchmark_csv(tmp_path):
 
 @pytest.mark.parametrize(
     ("args", "fragment"),
-    [(("bogus", "{runs}"), "unknown table kind 'bogus'"), (("ood",), "nothing given to tabulate"),
-     (("ood", "{runs}"), "no eval/ood_*.csv rows"), (("prediction-accuracy", "{runs}"), "no 'test/pred_acc_t0'"),
+    [(("bogus", "{runs}"), "unknown table kind 'bogus'"), ((), "trama table KIND"), (("ood",), "nothing given to tabulate"),
+     (("ood", "{runs}"), "no eval/ood_*.csv rows"), (("prediction-accuracy", "{runs}"), "no TRAMA runs"),
      (("computational-costs", "{bad_csv}"), "lacks columns"), (("ood", "{runs}", "--tasks", "ood0"), "unknown task")],
 )
 def test_bad_input_one_line_exit_2(tmp_path, args, fragment):

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+
 import pytest
 import torch
 
@@ -9,12 +11,22 @@ from trama_cli.nets.trajectory_class import (
     ClassPredictor,
     ClassRepresentation,
     TrajectoryClassifier,
+    mask_inactive_classes,
     predictor_accuracy,
     predictor_loss,
     select_class,
 )
 
 F_IN, K = 10, 3
+
+
+@pytest.fixture(autouse=True)
+def one_torch_thread() -> Iterator[None]:
+    # tiny tensors: intra-op threads only add contention on a shared 2-core machine
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
 
 
 @pytest.mark.parametrize(("B", "T", "A"), [(2, 7, 3), (1, 4, 1), (3, 1, 5), (0, 3, 2)])
@@ -152,3 +164,19 @@ def test_predictor_shape_errors_say_expected_and_got() -> None:
         net(torch.zeros(2, 3, F_IN))
     with pytest.raises(ValueError, match=r"hidden state must be \[2, 3, 8\]"):
         net.step(torch.zeros(2, 3, F_IN), torch.zeros(2, 8))
+
+
+def test_inactive_classes_are_never_chosen_and_leave_the_loss_finite() -> None:
+    torch.manual_seed(0)
+    logits = torch.randn(2, 4, 3, 6, requires_grad=True)
+    masked = mask_inactive_classes(logits, 4)
+    picks = select_class(
+        masked.expand(50, 2, 4, 3, 6).reshape(-1, 6), greedy=False, generator=torch.Generator().manual_seed(0)
+    )
+    assert picks.max() < 4 and (select_class(masked, greedy=True) < 4).all()
+    loss = predictor_loss(masked, torch.tensor([3, 1]), torch.ones(2, 4, dtype=torch.bool))
+    loss.backward()
+    assert (
+        torch.isfinite(loss) and torch.isfinite(logits.grad).all() and logits.grad[..., 4:].abs().max() == 0
+    )
+    assert mask_inactive_classes(logits, 6) is logits

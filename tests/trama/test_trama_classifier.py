@@ -75,3 +75,23 @@ def test_same_seed_same_classifier() -> None:
     x, y = blobs(300, seed=0)
     losses = [ClassifierTrainer(4, epochs=10, batch_size=50, seed=1).fit(x, y, n_cl=4) for _ in range(2)]
     assert losses[0] == losses[1]
+
+
+def test_label_batch_embeds_codes_and_fills_only_missing_labels() -> None:
+    from trama_cli.nets.vqvae import PAD_CODE
+    from trama_cli.trama.config import TramaConfig
+    from trama_cli.trama.embedding import trajectory_embedding
+
+    codebook = torch.tensor([[0.0, 0, 0, 0], [1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 1]])
+    # episodes of class c repeat code c: sum embeddings lie on separate rays
+    g = torch.Generator().manual_seed(0)
+    classes = torch.randint(1, 4, (300,), generator=g)
+    lengths = torch.randint(3, 9, (300,), generator=g)
+    codes = torch.where(torch.arange(10)[None] < lengths[:, None], classes[:, None], torch.tensor(PAD_CODE))
+    trainer = ClassifierTrainer.from_config(TramaConfig(classifier_epochs=200), seed=0)
+    trainer.fit(trajectory_embedding(codes, codebook), classes - 1, n_cl=3)
+    labels = torch.tensor([-1, -1, 2, -1])
+    got = trainer.label_batch(labels, codes[:4], codebook)
+    want = (classes[:4] - 1).clone()
+    want[2] = 2
+    assert torch.equal(got, want)

@@ -129,5 +129,22 @@ def test_too_few_distinct_labels_is_rejected_and_state_kept() -> None:
 def test_bad_inputs_raise_with_shapes() -> None:
     with pytest.raises(ValueError, match=r"\[M, d\]"):
         TrajectoryClusterer(3).fit(torch.zeros(10))
+    with pytest.raises(ValueError, match=r"task_ids must be \[10\]"):
+        TrajectoryClusterer(3).fit(torch.zeros(10, 4), task_ids=torch.zeros(9))
     with pytest.raises(ValueError, match="more embeddings than classes"):
         TrajectoryClusterer(3).fit(torch.zeros(3, 4))
+
+
+def test_from_config_follows_the_ablation_and_adaptive_switches() -> None:
+    from trama_cli.trama.config import TramaConfig
+
+    cfg = TramaConfig(adaptive_n_cl=True, cluster_min_distinct=3).with_ablations(["no-init"])
+    c = TrajectoryClusterer.from_config(cfg, 6, seed=2)
+    assert (c.n_cl, c.seed, c.carry_over, c.adaptive, c.min_distinct, c.n_init_first) == (
+        6,
+        2,
+        False,
+        True,
+        3,
+        10,
+    )

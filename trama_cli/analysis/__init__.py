@@ -1,1 +1,12 @@
-"""analysis."""
+"""Analysis of run folders: statistics, the paper's tables and figures.
+
+runs_index   find run folders, read config.yaml / run.json / metrics.csv / eval/*.csv, group by label
+specs        task SPEC parser (`ood1..ood5`, `id,ood1,ood3`) and t_env lists (`1M,3M,5M`)
+stats        mean ± std, sem, IQM, optimality gap, stratified bootstrap CIs, probability of improvement
+curves       align runs on t_env, mean with a std / sem / bootstrap-CI band, normalised cumulative return
+max_return   the maximum test return of a task (cumulative-return normaliser); task_facts reads the registry
+tables       Table -> CSV, Markdown, LaTeX, best per row marked *, statistic stated
+ood, ood_report      OOD tables, predictor confidence / flagged-OOD share, IQM and P(X>Y) summaries
+plots, pred_accuracy, embedding, cost_tables   the `trama plot` / `trama table` kinds
+figures, outputs     matplotlib figures (Agg, no pyplot) and atomic writers
+"""

@@ -25,22 +25,25 @@ def save(fig: Figure, out_dir: Path, stem: str, *, pdf: bool = False) -> Path:
 
 
 def curves_figure(
-    panels: Sequence[tuple[str, str, Mapping[str, Curve]]], *, xlabel: str = "t_env", title: str = ""
+    grid: Sequence[Sequence[tuple[str, str, Mapping[str, Curve]]]], *, xlabel: str = "t_env", title: str = ""
 ) -> Figure:
-    """One panel per (panel title, y label, {legend label: curve}); shaded band, legend naming the band."""
-    fig = Figure(figsize=(5.0 * len(panels), 3.8))
-    axes = fig.subplots(1, len(panels), squeeze=False)[0]
-    for ax, (panel_title, ylabel, curves) in zip(axes, panels, strict=True):
-        band_names = set()
-        for name, c in curves.items():
-            (line,) = ax.plot(c.t_env, c.mean, label=f"{name} (n={c.n_runs})")
-            ax.fill_between(c.t_env, c.lower, c.upper, color=line.get_color(), alpha=0.2, linewidth=0)
-            band_names.add(BANDS[c.band])
-        ax.set_title(panel_title)
-        ax.set_xlabel(xlabel)
-        ax.set_ylabel(ylabel)
-        ax.grid(alpha=0.3)
-        ax.legend(title="; ".join(sorted(band_names)), fontsize=8, title_fontsize=8)
+    """A grid of panels (rows of (panel title, y label, {legend label: curve})), shaded bands, the legend
+    naming the band."""
+    n_rows, n_cols = len(grid), max(len(r) for r in grid)
+    fig = Figure(figsize=(5.0 * n_cols, 3.8 * n_rows))
+    axes = fig.subplots(n_rows, n_cols, squeeze=False)
+    for row, panels in enumerate(grid):
+        for ax, (panel_title, ylabel, curves) in zip(axes[row], panels, strict=False):
+            band_names = set()
+            for name, c in curves.items():
+                (line,) = ax.plot(c.t_env, c.mean, label=f"{name} (n={c.n_runs})")
+                ax.fill_between(c.t_env, c.lower, c.upper, color=line.get_color(), alpha=0.2, linewidth=0)
+                band_names.add(BANDS[c.band])
+            ax.set_title(panel_title)
+            ax.set_xlabel(xlabel)
+            ax.set_ylabel(ylabel)
+            ax.grid(alpha=0.3)
+            ax.legend(title="; ".join(sorted(band_names)), fontsize=8, title_fontsize=8)
     if title:
         fig.suptitle(title)
     fig.tight_layout()
@@ -48,24 +51,41 @@ def curves_figure(
 
 
 def cumulative_return_figure(df: pd.DataFrame) -> Figure:
-    """Panel (d) of the parametric study: normalised cumulative return per group, one series per task.
+    """Normalised cumulative return. When a label was trained at several n_cl, the paper's panel (d):
+    lines over n_cl per (task, label), methods without n_cl as dashed horizontal references; otherwise
+    bars per group, one colour per task.
 
-    df columns: task, group, cumulative_return_norm (groups are "label" or "label n_cl=K").
+    df columns: task, label, n_cl, group, cumulative_return_norm (group = "label" or "label n_cl=K").
     """
     fig = Figure(figsize=(max(4.5, 1.0 + 0.9 * df["group"].nunique()), 3.8))
     ax = fig.subplots()
-    groups = list(dict.fromkeys(df["group"]))
     tasks = list(dict.fromkeys(df["task"]))
-    width = 0.8 / len(tasks)
-    x = np.arange(len(groups))
-    for i, task in enumerate(tasks):
-        sub = df[df["task"] == task].set_index("group")
-        heights = [float(sub.loc[g, "cumulative_return_norm"]) if g in sub.index else np.nan for g in groups]
-        ax.bar(x + (i - (len(tasks) - 1) / 2) * width, heights, width=width, label=task)
-    ax.set_xticks(x, groups, rotation=30, ha="right")
+    with_ncl = df[df["n_cl"].notna()]
+    sweep = bool(len(with_ncl)) and int(with_ncl.groupby(["task", "label"])["n_cl"].nunique().max()) > 1
+    if sweep:
+        for (task, label), sub in with_ncl.groupby(["task", "label"], sort=False):
+            sub = sub.sort_values("n_cl")
+            ax.plot(sub["n_cl"], sub["cumulative_return_norm"], marker="o", label=f"{label} ({task})")
+        for _, row in df[df["n_cl"].isna()].iterrows():
+            ax.axhline(row["cumulative_return_norm"], linestyle="--", linewidth=1, color="grey")
+            ax.annotate(f"{row['group']} ({row['task']})", (0.01, row["cumulative_return_norm"]),
+                        xycoords=("axes fraction", "data"), fontsize=7, va="bottom")
+        ticks = sorted({int(n) for n in with_ncl["n_cl"]})
+        ax.set_xscale("log", base=2)
+        ax.set_xticks(ticks, [str(t) for t in ticks])
+        ax.set_xlabel("n_cl")
+    else:
+        groups = list(dict.fromkeys(df["group"]))
+        width = 0.8 / len(tasks)
+        x = np.arange(len(groups))
+        for i, task in enumerate(tasks):
+            sub = df[df["task"] == task].set_index("group")
+            heights = [float(sub.loc[g, "cumulative_return_norm"]) if g in sub.index else np.nan for g in groups]
+            ax.bar(x + (i - (len(tasks) - 1) / 2) * width, heights, width=width, label=task)
+        ax.set_xticks(x, groups, rotation=30, ha="right")
     ax.set_ylabel("normalised cumulative return")
     ax.set_ylim(bottom=min(0.0, float(np.nanmin(df["cumulative_return_norm"]))))
-    ax.set_title("Cumulative return / (max return x t_env span)")
+    ax.set_title("Cumulative return / (max return x t_env span)", fontsize=10)
     ax.grid(axis="y", alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()

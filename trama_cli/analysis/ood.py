@@ -91,7 +91,8 @@ def confidence_table(models: pd.DataFrame, tasks: Sequence[str], id_tasks: set[s
     columns = [f"{lab} {kind}" for lab in labels for kind in ("confidence", f"share < {threshold:g}")]
     table = Table(
         title="Predictor confidence and share of episodes flagged OOD",
-        statistic=_statistic(trama, f"confidence = share of agent-steps on the majority class; flagged = confidence < {threshold:g}"),
+        statistic=_statistic(trama, "confidence and flagged share")
+        + f"; confidence = share of agent-steps on the episode's majority predicted class; flagged = confidence < {threshold:g}",
         rows=rows, columns=columns, best=None, row_header="task",
     )
     for task, row in zip(tasks, rows, strict=True):

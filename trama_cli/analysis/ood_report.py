@@ -76,7 +76,7 @@ def _confidence_boxplot(episodes: pd.DataFrame, out_dir: Path, tasks: Sequence[s
     keep = ["label", "run_id", "task", "episode", "pred_confidence"]
     csv = rows[[c for c in keep if c in rows.columns]].assign(flagged_ood=rows["pred_confidence"] < threshold)
     fig = figures.boxplot_figure(
-        groups, title="Agents' predictor confidence per episode (share of agent-steps on the majority class)",
+        groups, title="Predictor confidence per episode (share of agent-steps on the majority class)",
         ylabel="confidence", threshold=threshold,
     )
     write_csv_atomic(out_dir / "ood_confidence_episodes.csv", csv)

@@ -15,45 +15,49 @@ import pandas as pd
 from trama_cli import schema
 from trama_cli.analysis import curves, figures
 from trama_cli.analysis.outputs import write_csv_atomic
-from trama_cli.analysis.runs_index import Run, metric_series, read_metrics
+from trama_cli.analysis.runs_index import Run, group_name, metric_series, read_metrics, trama_runs
 from trama_cli.analysis.task_facts import default_n_cl
 from trama_cli.errors import UserError
 
 
 def _series_by_group(runs: Sequence[Run], key: str) -> dict[tuple[str, str], list[pd.Series]]:
-    """(task, label) -> one series of `key` per run; UserError if any run lacks it (checked for all first)."""
+    """(task, group name) -> one series of `key` per run; UserError if any run lacks it (checked for all first)."""
     out: dict[tuple[str, str], list[pd.Series]] = {}
     for run in runs:
-        out.setdefault((run.task, run.label), []).append(metric_series(run, key, read_metrics(run)))
+        out.setdefault((run.task, group_name(run, runs)), []).append(metric_series(run, key, read_metrics(run)))
     return out
 
 
-def _group_name(task: str, label: str, tasks: set[str]) -> str:
-    return label if len(tasks) == 1 else f"{task}: {label}"
+Panel = tuple[str, str, dict[str, curves.Curve]]
 
 
-def _curves_panels(runs: Sequence[Run], keys: Sequence[tuple[str, str, str]], band: str, seed: int
-                   ) -> tuple[list[tuple[str, str, dict[str, curves.Curve]]], pd.DataFrame]:
-    """Panels of aggregate curves, one per (metric key, panel title, y label), and their CSV rows."""
-    tasks = {r.task for r in runs}
+def _curves_grid(runs: Sequence[Run], keys: Sequence[tuple[str, str, str]], band: str, seed: int
+                 ) -> tuple[list[list[Panel]], pd.DataFrame]:
+    """A grid of aggregate-curve panels, a row per task and a column per (metric key, title, y label),
+    and the CSV rows behind it (columns: task, label, key, t_env, mean, lower, upper, n_runs, band)."""
+    tasks = list(dict.fromkeys(r.task for r in runs))
     by_key = {key: _series_by_group(runs, key) for key, _, _ in keys}  # reads everything before any output
-    panels, frames = [], []
-    for key, title, ylabel in keys:
-        group_curves: dict[str, curves.Curve] = {}
-        for (task, label), series in by_key[key].items():
-            c = curves.aggregate(series, band, seed=seed)
-            group_curves[_group_name(task, label, tasks)] = c
-            frames.append(curves.curve_frame(c, task=task, label=label, key=key))
-        panels.append((title, ylabel, group_curves))
-    return panels, pd.concat(frames, ignore_index=True)
+    grid, frames = [], []
+    for task in tasks:
+        row = []
+        for key, title, ylabel in keys:
+            group_curves: dict[str, curves.Curve] = {}
+            for (t, name), series in by_key[key].items():
+                if t == task:
+                    c = curves.aggregate(series, band, seed=seed)
+                    group_curves[name] = c
+                    frames.append(curves.curve_frame(c, task=task, label=name, key=key))
+            row.append((f"{title} ({task})" if len(tasks) > 1 else title, ylabel, group_curves))
+        grid.append(row)
+    return grid, pd.concat(frames, ignore_index=True)
 
 
 def learning_curves(runs: Sequence[Run], out_dir: Path, *, band: str = "std", pdf: bool = False,
                     seed: int = 0) -> list[Path]:
     """Test return and win rate vs t_env per label, mean over seeds with the chosen band."""
     keys = [(schema.TEST_RETURN_MEAN, "Test return", "return"), (schema.TEST_WON_MEAN, "Test win rate", "win rate")]
-    panels, frame = _curves_panels(runs, keys, band, seed)
-    fig = figures.curves_figure(panels)
+    grid, frame = _curves_grid(runs, keys, band, seed)
+    fig = figures.curves_figure(grid)
     return [figures.save(fig, out_dir, "learning_curves", pdf=pdf), _csv(out_dir, "learning_curves", frame)]
 
 
@@ -63,19 +67,20 @@ def ablation(runs: Sequence[Run], out_dir: Path, *, band: str = "std", pdf: bool
     tasks = sorted({r.task for r in runs})
     if len(tasks) != 1:
         raise UserError(f"an ablation plot compares variants on one task, got runs of {', '.join(tasks)}; pass runs of one task")
-    panels, frame = _curves_panels(runs, [(schema.TEST_RETURN_MEAN, f"Ablation on {tasks[0]}", "mean test return")],
+    grid, frame = _curves_grid(runs, [(schema.TEST_RETURN_MEAN, f"Ablation on {tasks[0]}", "mean test return")],
                                    band, seed)
-    fig = figures.curves_figure(panels)
+    fig = figures.curves_figure(grid)
     return [figures.save(fig, out_dir, "ablation", pdf=pdf), _csv(out_dir, "ablation", frame)]
 
 
 def clustering(runs: Sequence[Run], out_dir: Path, *, band: str = "std", pdf: bool = False,
                seed: int = 0) -> list[Path]:
     """Preserved-label ratio and classifier loss over training, labels side by side (e.g. trama vs trama+no-init)."""
+    runs = trama_runs(runs, "the clustering plot")
     keys = [(schema.CLUSTER_PRESERVED, "Preserved label ratio", "ratio"),
             (schema.CLUSTER_CLASSIFIER_LOSS, "Classifier loss", "cross-entropy")]
-    panels, frame = _curves_panels(runs, keys, band, seed)
-    fig = figures.curves_figure(panels)
+    grid, frame = _curves_grid(runs, keys, band, seed)
+    fig = figures.curves_figure(grid)
     return [figures.save(fig, out_dir, "clustering", pdf=pdf), _csv(out_dir, "clustering", frame)]
 
 

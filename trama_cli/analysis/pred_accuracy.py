@@ -16,7 +16,7 @@ from trama_cli import schema
 from trama_cli.analysis import figures, stats
 from trama_cli.analysis.curves import nearest_logged
 from trama_cli.analysis.outputs import write_csv_atomic
-from trama_cli.analysis.runs_index import Run, metric_series, read_metrics
+from trama_cli.analysis.runs_index import Run, group_name, metric_series, read_metrics, trama_runs
 from trama_cli.analysis.tables import Cell, Table, write_table
 
 DEFAULT_T_ENV = (1_000_000, 3_000_000, 5_000_000)
@@ -37,6 +37,7 @@ def accuracy_frame(runs: Sequence[Run], t_targets: Sequence[int] = DEFAULT_T_ENV
 
     Targets that resolve to the same logged t_env in every run (a short run) are kept once.
     """
+    runs = trama_runs(runs, "prediction accuracy")
     per_run: list[tuple[Run, dict[int, pd.Series]]] = []
     for run in runs:
         metrics = read_metrics(run)
@@ -45,7 +46,7 @@ def accuracy_frame(runs: Sequence[Run], t_targets: Sequence[int] = DEFAULT_T_ENV
     seen: dict[tuple[str, str], set[tuple[int, ...]]] = {}
     groups: dict[tuple[str, str], list[dict[int, pd.Series]]] = {}
     for run, series in per_run:
-        groups.setdefault((run.task, run.label), []).append(series)
+        groups.setdefault((run.task, group_name(run, runs)), []).append(series)
     for (task, label), members in groups.items():
         for target in t_targets:
             used = tuple(nearest_logged(s[t_episodes[0]], target) for s in members)

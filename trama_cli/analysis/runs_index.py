@@ -103,6 +103,20 @@ def group_by_label(runs: Iterable[Run]) -> dict[str, list[Run]]:
     return groups
 
 
+def trama_runs(runs: Sequence[Run], what: str) -> list[Run]:
+    """The TRAMA runs among `runs` (other methods log no cluster/predictor metrics); UserError if none."""
+    out = [r for r in runs if r.method == "trama"]
+    if not out:
+        raise UserError(f"no TRAMA runs among the {len(runs)} given; {what} reads TRAMA's own metrics")
+    return out
+
+
+def group_name(run: Run, runs: Iterable[Run]) -> str:
+    """The run's label, plus " n_cl=K" when runs of that label differ in n_cl (a parametric study)."""
+    n_cls = {r.n_cl for r in runs if r.label == run.label}
+    return run.label if len(n_cls) < 2 else f"{run.label} n_cl={run.n_cl}"
+
+
 def read_metrics(run: Run) -> pd.DataFrame:
     """metrics.csv (schema.METRICS_COLUMNS); UserError if missing or not in the schema."""
     path = run.path / "metrics.csv"

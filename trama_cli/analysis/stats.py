@@ -51,6 +51,14 @@ def iqm(scores: np.ndarray) -> float:
     return float(sps.trim_mean(np.asarray(scores, dtype=float).ravel(), 0.25))
 
 
+def optimality_gap(scores: np.ndarray, gamma: float = 1.0) -> float:
+    """gamma - mean(min(score, gamma)): how far below the target gamma the runs fall (lower is better).
+
+    Meaningful for normalised scores such as win rate (gamma = 1).
+    """
+    return float(gamma - np.minimum(np.asarray(scores, dtype=float), gamma).mean())
+
+
 def _iqm_rows(draws: np.ndarray) -> np.ndarray:
     # draws [reps, R, K] -> [reps]
     return sps.trim_mean(draws.reshape(draws.shape[0], -1), 0.25, axis=1)
@@ -60,7 +68,14 @@ def _mean_rows(draws: np.ndarray) -> np.ndarray:
     return draws.reshape(draws.shape[0], -1).mean(axis=1)
 
 
-AGGREGATES: dict[str, Callable[[np.ndarray], np.ndarray]] = {"iqm": _iqm_rows, "mean": _mean_rows}
+def _gap_rows(draws: np.ndarray) -> np.ndarray:
+    # gamma = 1: the aggregate is meant for win rates and other scores normalised to [0, 1]
+    return 1.0 - np.minimum(draws.reshape(draws.shape[0], -1), 1.0).mean(axis=1)
+
+
+AGGREGATES: dict[str, Callable[[np.ndarray], np.ndarray]] = {
+    "iqm": _iqm_rows, "mean": _mean_rows, "optimality_gap": _gap_rows,
+}
 """Name -> vectorised aggregate over bootstrap draws [reps, R, K] -> [reps]."""
 
 

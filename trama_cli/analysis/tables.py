@@ -46,6 +46,11 @@ class Table:
         target = max(means.values()) if self.best == "max" else min(means.values())
         return {c for c, m in means.items() if m == target}
 
+    def best_note(self) -> str:
+        if self.best is None:
+            return ""
+        return "; * = highest per row" if self.best == "max" else "; * = lowest per row"
+
     def text(self, row: str, col: str, *, latex: bool = False) -> str:
         cell = self.cells.get((row, col))
         if cell is None or math.isnan(cell.mean):
@@ -75,7 +80,7 @@ class Table:
 
     def to_markdown(self) -> str:
         head = [self.row_header] + self.columns
-        lines = [f"**{self.title}** — {self.statistic}; * = best per row.", ""]
+        lines = [f"**{self.title}** — {self.statistic}{self.best_note()}.", ""]
         lines.append("| " + " | ".join(head) + " |")
         lines.append("|" + "|".join(["---"] + [":-:"] * len(self.columns)) + "|")
         for r in self.rows:
@@ -84,12 +89,13 @@ class Table:
 
     def to_latex(self) -> str:
         def esc(s: str) -> str:
-            return s.replace("\\", "\\textbackslash{}").replace("_", "\\_").replace("&", "\\&").replace("%", "\\%")
+            s = s.replace("\\", "\\textbackslash{}").replace("_", "\\_").replace("&", "\\&").replace("%", "\\%")
+            return s.replace("±", "$\\pm$").replace("*", "$^*$").replace("<", "$<$").replace(">", "$>$")
 
         lines = [
             "\\begin{table}[!htbp]",
             "\\centering",
-            f"\\caption{{{esc(self.title)} ({esc(self.statistic)}; $^*$ = best per row)}}",
+            f"\\caption{{{esc(self.title)} ({esc(self.statistic + self.best_note())})}}",
             "\\begin{tabular}{l" + "c" * len(self.columns) + "}",
             "\\toprule",
             " & ".join([esc(self.row_header)] + [esc(c) for c in self.columns]) + " \\\\",

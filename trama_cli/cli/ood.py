@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 import pandas as pd
 import typer
+from rich.progress import Progress
 
 from trama_cli import schema
 from trama_cli.analysis.ood import DEFAULT_OOD_THRESHOLD
@@ -31,7 +33,7 @@ def check_out_dir(out: Path) -> None:
 
 def ood_eval(
     run_dirs: list[Path] = typer.Argument(None, help="Run folders, or folders above them (e.g. runs/surcomb4)."),
-    tasks: str = typer.Option(..., "--tasks", help="Task SPEC: ranges and lists, e.g. 'id,ood1..ood5' (id = each run's own task)."),
+    tasks: str | None = typer.Option(None, "--tasks", help="Task SPEC: ranges and lists, e.g. 'id,ood1..ood5' (id = each run's own task)."),
     episodes: int = typer.Option(50, "--episodes", help="Greedy episodes per model and task (paper: 50; 4 models x 50 = 200 per method)."),
     seed: int = typer.Option(0, "--seed", help="Evaluation seed (the same for every model and task)."),
     checkpoint: str = typer.Option("latest", "--checkpoint", help="Checkpoint of each run: latest, best or a t_env."),
@@ -47,6 +49,8 @@ def ood_eval(
     confidence and the share of episodes flagged OOD at --threshold, with a box plot.
     """
     runs = find_runs(run_dirs or [])
+    if tasks is None:
+        raise UserError("say which tasks to evaluate on, e.g. --tasks id,ood1..ood5")
     task_list = parse_task_spec(tasks)
     if episodes < 1:
         raise UserError(f"--episodes must be at least 1 (got {episodes})")
@@ -60,21 +64,26 @@ def ood_eval(
     except ImportError:
         raise UserError("evaluation needs the training core (trama_cli.learn.evaluate); install the full package") from None
 
+    jobs = [(run, task) for run in runs for task in resolve_for_run(task_list, run.task)]
     per_run: list[tuple[Path, str, pd.DataFrame]] = []
-    for run in runs:
-        for task in resolve_for_run(task_list, run.task):
-            typer.echo(f"evaluating {run.label} {run.run_id} on {task} ({episodes} episodes)")
+    on_terminal = sys.stderr.isatty()
+    with Progress(disable=not on_terminal, transient=True) as progress:
+        bar = progress.add_task("ood-eval", total=len(jobs))
+        for run, task in jobs:
+            what = f"{run.label} {run.run_id} on {task} ({episodes} episodes)"
+            progress.update(bar, description=what)
+            if not on_terminal:
+                typer.echo(f"evaluating {what}")
             rows = evaluate_run(run.path, task=task, episodes=episodes, seed=seed, checkpoint=checkpoint)
             missing = [c for c in schema.EVAL_COLUMNS if c not in rows.columns]
             if missing:
                 raise UserError(f"evaluation of {run.path} on {task} returned no {', '.join(missing)}; update trama")
-            rows = rows.assign(task=task)
-            rows.insert(0, "checkpoint", checkpoint)
-            rows.insert(0, "model_seed", run.seed)
-            rows.insert(0, "method", run.method)
-            rows.insert(0, "run_id", run.key)
-            rows.insert(0, "label", run.label)
+            identity = {"label": run.label, "run_id": run.key, "method": run.method, "model_seed": run.seed,
+                        "checkpoint": checkpoint}
+            rows = pd.concat([pd.DataFrame(identity, index=rows.index),
+                              rows.drop(columns=list(identity), errors="ignore").assign(task=task)], axis=1)
             per_run.append((run.path, task, rows))
+            progress.advance(bar)
     # Written only once every evaluation succeeded, each file atomically.
     for path, task, rows in per_run:
         write_csv_atomic(path / "eval" / f"ood_{task}.csv", rows)

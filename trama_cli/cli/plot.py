@@ -45,20 +45,25 @@ def register(app: typer.Typer) -> None:
     app.command("table")(table)
 
 
-def _kind(kind: str, kinds: dict[str, str], command: str) -> str:
+def _kind(kind: str | None, kinds: dict[str, str], command: str) -> str:
+    if kind is None:
+        raise UserError(f"say what to {command}: trama {command} KIND ..., KIND one of {', '.join(kinds)}")
     if kind not in kinds:
         raise UserError(f"unknown {command} kind {kind!r}; choose one of {', '.join(kinds)}")
     return kind
 
 
 def _default_out(kind: str, paths: list[Path]) -> Path:
-    if kind in SINGLE_RUN_KINDS:
-        return paths[0] / "figures"
-    return DEFAULT_MULTI_OUT
+    """Single-run kinds: the figures/ folder of the run at or above the first path; others ./figures."""
+    if kind not in SINGLE_RUN_KINDS:
+        return DEFAULT_MULTI_OUT
+    first = paths[0].resolve()
+    run = next((p for p in (first, *first.parents) if (p / "config.yaml").is_file()), first)
+    return run / "figures"
 
 
 def plot(
-    kind: str = typer.Argument(..., help="One of: " + "; ".join(f"{k} ({v})" for k, v in PLOT_KINDS.items())),
+    kind: str | None = typer.Argument(None, help="One of: " + "; ".join(f"{k} ({v})" for k, v in PLOT_KINDS.items())),
     run_dirs: list[Path] = typer.Argument(None, help="Run folders or folders above them; embedding: one run folder or cluster output."),
     out: Path | None = typer.Option(None, "--out", help="Output folder. Default: RUN_DIR/figures for embedding, ./figures for the multi-run kinds."),
     pdf: bool = typer.Option(False, "--pdf", help="Write the figure as PDF instead of PNG."),
@@ -68,7 +73,7 @@ def plot(
     seed: int = typer.Option(0, "--seed", help="Seed of the bootstrap for --band ci."),
 ) -> None:
     """Make one figure (PNG, or PDF with --pdf) plus the CSV behind it, e.g. `trama plot learning-curves runs/surcomb4`."""
-    _kind(kind, PLOT_KINDS, "plot")
+    kind = _kind(kind, PLOT_KINDS, "plot")
     paths = list(run_dirs or [])
     if not paths:
         raise UserError(f"no run folders given; pass one or more RUN_DIRs, e.g. trama plot {kind} runs/surcomb4")
@@ -98,7 +103,7 @@ def plot(
 
 
 def table(
-    kind: str = typer.Argument(..., help="One of: " + "; ".join(f"{k} ({v})" for k, v in TABLE_KINDS.items())),
+    kind: str | None = typer.Argument(None, help="One of: " + "; ".join(f"{k} ({v})" for k, v in TABLE_KINDS.items())),
     paths: list[Path] = typer.Argument(None, help="Run folders (or folders above them); benchmark CSVs for computational-costs."),
     out: Path = typer.Option(DEFAULT_TABLE_OUT, "--out", help="Output folder for <table>.csv, .md and .tex."),
     tasks: str | None = typer.Option(None, "--tasks", help="ood: rows to show, as a SPEC (e.g. 'id,ood1..ood5'); default every task found."),
@@ -109,7 +114,7 @@ def table(
     pdf: bool = typer.Option(False, "--pdf", help="ood: write the confidence box plot as PDF."),
 ) -> None:
     """Write one of the paper's tables as CSV, Markdown and LaTeX; each states the statistic it shows."""
-    _kind(kind, TABLE_KINDS, "table")
+    kind = _kind(kind, TABLE_KINDS, "table")
     items = list(paths or [])
     if not items:
         raise UserError(f"nothing given to tabulate; pass run folders (or benchmark CSVs), e.g. trama table {kind} runs/")

@@ -1,7 +1,179 @@
-"""Placeholder: filled in by the issue that owns these commands."""
+"""`trama train` and `trama evaluate`: parse, validate before touching disk, call learn/, report."""
 
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+from trama_cli import schema
 from trama_cli.cli.common import App
+from trama_cli.config import Config, apply_overrides, validate
+from trama_cli.errors import UserError
+from trama_cli.learn.loop import Counters, EnvFactory, default_env_factory, train
+from trama_cli.learn.methods import METHODS, check_method
+from trama_cli.runs import RunFolder, load_checkpoint_file, run_dir_for
+
+
+def resolve_new_config(
+    task: str, method: str, seed: int, t_max: int | None, batch_envs: int | None, overrides: list[str]
+) -> Config:
+    """The full config of a new run: CLI options, then --set overrides, then task-dependent defaults."""
+    from trama_cli.tasks import get_task
+
+    check_method(method)
+    resolved = get_task(task)
+    cfg = Config(task=resolved.name, method=method, seed=seed)
+    if t_max is not None:
+        cfg = replace(cfg, t_max=t_max)
+    if batch_envs is not None:
+        cfg = replace(cfg, batch_envs=batch_envs)
+    cfg = apply_overrides(cfg, overrides)
+    for key in ("task", "method"):
+        if any(o.split("=", 1)[0].strip() == key for o in overrides):
+            raise UserError(f"set {key} with the {'TASK argument' if key == 'task' else '--method option'}, not --set")
+    if cfg.explore.epsilon_anneal_steps is None:
+        cfg = replace(cfg, explore=replace(cfg.explore, epsilon_anneal_steps=resolved.epsilon_anneal_steps))
+    validate(cfg)
+    return cfg
+
+
+class ProgressReporter:
+    """Rich progress bar on a terminal; plain periodic lines otherwise."""
+
+    def __init__(self, t_max: int, start_t: int, console: Console, plain_every_s: float = 30.0) -> None:
+        self.t_max = t_max
+        self.console = console
+        self.plain = not console.is_terminal
+        self.every = plain_every_s
+        self.last_print = 0.0
+        self.t0, self.start_t = time.monotonic(), start_t
+        self.progress: Progress | None = None
+        if not self.plain:
+            self.progress = Progress(
+                TextColumn("[bold]t_env[/] {task.completed:,.0f}/{task.total:,.0f}"),
+                BarColumn(),
+                TextColumn("{task.fields[sps]:,.0f} steps/s"),
+                TimeRemainingColumn(),
+                TextColumn("{task.fields[test]}"),
+                console=console,
+            )
+            self.task_id = self.progress.add_task("train", total=t_max, completed=start_t, sps=0.0, test="")
+            self.progress.start()
+
+    def __call__(self, counters: Counters, info: dict[str, float]) -> None:
+        elapsed = max(time.monotonic() - self.t0, 1e-9)
+        sps = (counters.t_env - self.start_t) / elapsed
+        test = ""
+        if schema.TEST_RETURN_MEAN in info:
+            test = f"test return {info[schema.TEST_RETURN_MEAN]:.3f}  win {info[schema.TEST_WON_MEAN]:.2f}"
+        if self.progress is not None:
+            self.progress.update(self.task_id, completed=min(counters.t_env, self.t_max), sps=sps, test=test)
+        elif time.monotonic() - self.last_print >= self.every or counters.t_env >= self.t_max:
+            self.last_print = time.monotonic()
+            eta = (self.t_max - counters.t_env) / sps if sps > 0 else float("inf")
+            self.console.print(
+                f"t_env {counters.t_env}/{self.t_max}  episodes {counters.episode}  {sps:.0f} steps/s  "
+                f"eta {eta / 60:.1f} min  {test}".rstrip(),
+                soft_wrap=True,
+            )
+
+    def close(self) -> None:
+        if self.progress is not None:
+            self.progress.stop()
+
+
+def run_training(
+    run: RunFolder, cfg: Config, *, resume: bool, env_factory: EnvFactory | None = None, console: Console | None = None
+) -> Counters:
+    console = console or Console()
+    start_t = 0
+    if resume:
+        latest = run.resolve_checkpoint("latest")
+        start_t = int(latest.name)
+    reporter = ProgressReporter(cfg.t_max, start_t, console)
+    try:
+        counters = train(cfg, run, env_factory or default_env_factory(cfg.env.backend), resume=resume, on_progress=reporter)
+    except KeyboardInterrupt:
+        reporter.close()
+        console.print(f"interrupted; continue with: trama train --resume {run.path}")
+        raise typer.Exit(code=130) from None
+    reporter.close()
+    return counters
 
 
 def register(app: App) -> None:
-    """Add this group's commands to the app."""
+    """Add `train` and `evaluate`."""
+
+    @app.command("train")
+    def train_cmd(
+        task: str = typer.Argument(None, help="Task name (see `trama tasks`); not used with --resume."),
+        method: str = typer.Option("qmix", "--method", help=f"Learning method: {', '.join(METHODS)}."),
+        seed: int = typer.Option(0, "--seed", help="Root seed of every random stream."),
+        t_max: int = typer.Option(None, "--t-max", help="Env steps to train for (default: config t_max)."),
+        batch_envs: int = typer.Option(None, "--batch-envs", help="Environments stepped in lock-step (B)."),
+        overrides: list[str] = typer.Option([], "--set", help="Config override section.key=value (repeatable)."),
+        runs_dir: Path = typer.Option(Path("runs"), "--runs-dir", help="Root folder of run folders."),
+        name: str = typer.Option(None, "--name", help="Run id (default: <label>_seed<S>)."),
+        resume: Path = typer.Option(None, "--resume", help="Continue this run folder from its latest checkpoint."),
+    ) -> None:
+        """Train a method on a task; writes runs/<task>/<method>/<run_id>/."""
+        console = Console()
+        if resume is not None:
+            if task is not None or overrides or name is not None or batch_envs is not None:
+                raise UserError("with --resume the configuration comes from RUN_DIR/config.yaml; only --t-max may be given")
+            run = RunFolder.open(resume)
+            cfg = run.load_config()
+            if t_max is not None:
+                cfg = replace(cfg, t_max=t_max)
+            validate(cfg)
+            load_checkpoint_file(run.resolve_checkpoint("latest") / "state.pt")  # corrupt -> UserError, nothing touched
+            if t_max is not None:
+                from trama_cli.config import config_to_yaml
+                from trama_cli.runs import atomic_write_text
+
+                atomic_write_text(run.config_path, config_to_yaml(cfg))
+            previous = run.read_run_json()
+            run.write_run_json(
+                command=sys.argv, t_env=int(run.resolve_checkpoint("latest").name), wall_s=float(previous.get("wall_s") or 0.0)
+            )
+            counters = run_training(run, cfg, resume=True, console=console)
+        else:
+            if task is None:
+                raise UserError("missing TASK; e.g. `trama train surcomb4 --method qmix` (or --resume RUN_DIR)")
+            cfg = resolve_new_config(task, method, seed, t_max, batch_envs, overrides)
+            path = run_dir_for(runs_dir, cfg, name)
+            if path.exists():
+                raise UserError(f"run folder {path} already exists; pass --resume {path} to continue it, or --name NEW")
+            default_env_factory(cfg.env.backend)(cfg.task, 1, 0)  # a bad backend fails here, before any write
+            run = RunFolder.create(path, cfg, command=sys.argv)
+            counters = run_training(run, cfg, resume=False, console=console)
+        console.print(
+            f"done: t_env {counters.t_env}, episodes {counters.episode}, best test return "
+            f"{counters.best_test_return:.3f}; run folder {run.path}"
+        )
+
+    @app.command("evaluate")
+    def evaluate_cmd(
+        run_dir: Path = typer.Argument(..., help="A run folder made by `trama train`."),
+        checkpoint: str = typer.Option("latest", "--checkpoint", help="latest, best or a t_env step."),
+        task: str = typer.Option(None, "--task", help="Task to evaluate on (default: the run's task)."),
+        episodes: int = typer.Option(32, "--episodes", help="Greedy episodes."),
+        seed: int = typer.Option(0, "--seed", help="Evaluation seed."),
+    ) -> None:
+        """Greedy episodes of a saved policy; per-episode rows under RUN_DIR/eval/, mean ± std printed."""
+        from trama_cli.learn.evaluate import evaluate_run, summary, write_eval
+
+        frame = evaluate_run(run_dir, task=task, episodes=episodes, seed=seed, checkpoint=checkpoint)
+        task_name = str(frame["task"].iloc[0])
+        out = write_eval(run_dir, frame, checkpoint, task_name, seed)
+        s = summary(frame)
+        typer.echo(
+            f"{task_name}: return {s['return_mean']:.3f} ± {s['return_std']:.3f}, "
+            f"win rate {s['won_mean']:.3f} ± {s['won_std']:.3f} over {len(frame)} episodes -> {out}"
+        )

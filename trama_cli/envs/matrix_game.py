@@ -1,10 +1,10 @@
 """A tiny batched cooperative game implementing the BatchedEnv protocol, for fast learning tests.
 
 "Cue match": each episode every agent privately sees a cue (one of n_actions - 1 actions; the last
-action is never available, which exercises masking). Each step pays 1/A per agent whose action equals
-its cue; if all agents match on the same step the team wins, gets +1 more and the episode ends.
-Otherwise it runs to `episode_limit` (a time-limit end, not a true terminal). A random policy wins
-rarely and scores little; the optimal policy wins on step 1 with return 2. The state holds every
+action is never available, which exercises masking). If all agents play their cue on the same step the
+team wins: reward 1 and the episode ends. Each step also costs 0.1 x (share of agents NOT playing their
+cue), so delaying never pays. Otherwise the episode runs to `episode_limit` (a time-limit end). A random
+policy wins rarely and pays the cost; the optimal one wins on step 1 with return 1. The state holds every
 agent's cue (A blocks of `unit_dim` = n_actions features, like SMACv2's ally rows) and the time.
 """
 
@@ -59,7 +59,7 @@ class CueMatchEnv:
         running = ~self._done
         match = actions.long() == self._cues  # [B, A]
         won = match.all(dim=-1) & running
-        reward = (match.float().mean(dim=-1) + won.float()) * running.float()
+        reward = (won.float() - 0.1 * (~match).float().mean(dim=-1)) * running.float()
         self._t = self._t + running.long()
         timeout = running & ~won & (self._t >= self.episode_limit)
         self._done = self._done | won | timeout

@@ -130,7 +130,7 @@ class QLearner:
             "td_loss": float(td_loss.detach()),
             "loss": float(loss.detach()),
             "grad_norm": float(grad_norm),
-            "td_error_abs": float(td_abs),
+            "td_error_abs": float(td_abs.detach()),
             "q_taken_mean": float((q_taken.detach().mean(-1) * m).sum() / m.sum().clamp(min=1)),
             "target_mean": float((targets * m).sum() / m.sum().clamp(min=1)),
         }

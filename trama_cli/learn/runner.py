@@ -37,7 +37,7 @@ def run_episodes(
     epsilon: float,
     test: bool,
     generator: torch.Generator,
-    timeout_is_terminal: bool = False,
+    timeout_is_terminal: bool = True,
 ) -> tuple[Episodes, EpisodeStats]:
     """One round of env.n_envs episodes; returns them padded to the longest, plus their outcomes."""
     info = env.env_info
@@ -86,9 +86,9 @@ def run_episodes(
 
         was_running = running
         ended = was_running & result.terminated
-        # Easy to get wrong: an episode cut by the time limit is not a true terminal, so its last
-        # transition still bootstraps (stored terminated = terminated and not episode_limit), unless
-        # the authors' behaviour (timeouts terminal) is asked for.
+        # Easy to get wrong: with timeout_is_terminal=False an episode cut by the time limit still
+        # bootstraps (stored terminated = terminated and not episode_limit); the default follows the
+        # authors' code (SMAC with continuing_episode False), where a timeout ends the episode.
         true_terminal = ended if timeout_is_terminal else ended & ~result.info["episode_limit"].bool()
         actions_seq[:, t] = actions * was_running[:, None]
         reward_seq[:, t] = result.reward * was_running

@@ -153,7 +153,7 @@ class QPLEXMixer(Mixer):
         n = state.shape[0]
         key = self.kernel_key(state).abs().unsqueeze(-1) + 1e-10  # [N, K, 1]
         agents = torch.sigmoid(self.kernel_agents(state)).view(n, self.n_kernels, self.n_agents)
-        state_action = torch.cat([state, actions_onehot.reshape(n, -1)], dim=-1)
+        state_action = torch.cat([state, actions_onehot.reshape(n, self.n_agents * self.n_actions)], dim=-1)
         action = torch.sigmoid(self.kernel_action(state_action)).view(n, self.n_kernels, self.n_agents)
         return (key * agents * action).sum(dim=1)
 
@@ -168,7 +168,7 @@ class QPLEXMixer(Mixer):
         # Advantages are stop-gradient (as in dmaq_qatten): only lambda learns from the advantage term.
         adv = ((q_t - q_max_t).detach() * (lam - 1.0)).sum(dim=-1)
         q_tot = q_t.sum(dim=-1) + adv
-        if self.attention_reg_coef > 0:
+        if self.attention_reg_coef > 0 and q.shape[0] > 0:
             aux = self.attention_reg_coef * logits.pow(2).mean(dim=(0, 2)).sum()
         else:
             aux = q.new_zeros(())

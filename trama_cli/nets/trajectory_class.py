@@ -52,6 +52,15 @@ class ClassPredictor(nn.Module):
         return logits[:, 0], h_next
 
 
+def mask_inactive_classes(logits: torch.Tensor, n_active: int) -> torch.Tensor:
+    """Under adaptive n_cl the predictor is built with n_cl_max outputs; classes >= n_active (the current
+    n_cl) get the lowest logit, so sampling, argmax and the cross-entropy ignore them. [..., K] -> [..., K]."""
+    if n_active >= logits.shape[-1]:
+        return logits
+    inactive = torch.arange(logits.shape[-1], device=logits.device) >= n_active
+    return logits.masked_fill(inactive, torch.finfo(logits.dtype).min)
+
+
 def select_class(
     logits: torch.Tensor, *, greedy: bool, generator: torch.Generator | None = None
 ) -> torch.Tensor:

@@ -14,6 +14,8 @@ import torch
 import torch.nn.functional as F
 
 from trama_cli.nets.trajectory_class import TrajectoryClassifier
+from trama_cli.trama.config import TramaConfig
+from trama_cli.trama.embedding import trajectory_embedding
 
 
 @contextmanager
@@ -46,6 +48,16 @@ class ClassifierTrainer:
         self.optimizer: torch.optim.Adam | None = None
         self.n_fits = 0
 
+    @classmethod
+    def from_config(cls, cfg: TramaConfig, *, seed: int) -> ClassifierTrainer:
+        return cls(
+            cfg.latent_dim,
+            lr=cfg.classifier_lr,
+            epochs=cfg.classifier_epochs,
+            batch_size=cfg.classifier_batch_size,
+            seed=seed,
+        )
+
     @property
     def trained(self) -> bool:
         return self.model is not None
@@ -72,7 +84,7 @@ class ClassifierTrainer:
         if self.model is None or self.model.n_cl != n_cl:
             self._build(n_cl)
         assert self.model is not None
-        x, y = embeddings.detach().float(), labels.long()
+        x, y = embeddings.detach().float().cpu(), labels.long().cpu()  # f_psi is tiny: it lives on the CPU
         M = x.shape[0]
         batch = M if self.batch_size is None else min(self.batch_size, M)
         epochs = self.epochs if self.epochs is not None else max(1, M // batch)
@@ -108,7 +120,7 @@ class ClassifierTrainer:
         if self.model is None:
             return torch.full(embeddings.shape[:1], -1, dtype=torch.long, device=embeddings.device)
         self.model.eval()
-        return self.model(embeddings.float()).argmax(-1)
+        return self.model(embeddings.float().cpu()).argmax(-1).to(embeddings.device)
 
     def fill_missing(self, labels: torch.Tensor, embeddings: torch.Tensor) -> torch.Tensor:
         """Labels [B] with -1 entries replaced by the classifier's prediction from embeddings [B, d]
@@ -117,6 +129,15 @@ class ClassifierTrainer:
         if not bool(missing.any()) or self.model is None:
             return labels
         return torch.where(missing, self.predict(embeddings).to(labels.device), labels)
+
+    def label_batch(
+        self, labels: torch.Tensor, codes: torch.Tensor, codebook: torch.Tensor, *, embedding: str = "sum"
+    ) -> torch.Tensor:
+        """Learner-side labelling of a sampled batch: labels [B] (-1 = none), code sequences [B, T]
+        (PAD_CODE past the end), codebook [C, d] -> labels [B] with the unlabelled ones predicted."""
+        if not bool((labels < 0).any()) or self.model is None:
+            return labels
+        return self.fill_missing(labels, trajectory_embedding(codes, codebook.detach(), embedding))
 
     def state_dict(self) -> dict[str, Any]:
         return {

@@ -20,6 +20,8 @@ from sklearn.cluster import KMeans
 from sklearn.metrics import adjusted_rand_score, normalized_mutual_info_score, silhouette_score
 from threadpoolctl import threadpool_limits  # a scikit-learn dependency
 
+from trama_cli.trama.config import TramaConfig
+
 
 @dataclass(frozen=True)
 class ClusterResult:
@@ -82,10 +84,27 @@ class TrajectoryClusterer:
         self.centroids: np.ndarray | None = None  # [n_cl, d] float64 of the last accepted clustering
         self.n_fits = 0  # rounds attempted; with seed it fixes each round's random stream
 
+    @classmethod
+    def from_config(cls, cfg: TramaConfig, n_cl: int, *, seed: int) -> TrajectoryClusterer:
+        """The clusterer a run uses: n_cl = cfg.resolved_n_cl(task) (the start value when adaptive)."""
+        return cls(
+            n_cl,
+            seed=seed,
+            carry_over=cfg.centroid_carry_over,
+            n_init_first=cfg.kmeans_n_init_first,
+            adaptive=cfg.adaptive_n_cl,
+            n_cl_min=cfg.n_cl_min,
+            n_cl_max=cfg.n_cl_max,
+            min_distinct=cfg.cluster_min_distinct,
+            silhouette_sample_size=cfg.silhouette_sample_size,
+        )
+
     def _candidates(self) -> list[int]:
         if not self.adaptive:
             return [self.n_cl]
-        return [k for k in (self.n_cl - 1, self.n_cl, self.n_cl + 1) if self.n_cl_min <= k <= self.n_cl_max]
+        # the current n_cl always competes, even if a checkpoint put it outside [n_cl_min, n_cl_max]
+        near = [k for k in (self.n_cl - 1, self.n_cl + 1) if self.n_cl_min <= k <= self.n_cl_max and k >= 2]
+        return sorted({self.n_cl, *near})
 
     def _kmeans(self, x: np.ndarray, k: int, rng: np.random.Generator, seed: int) -> KMeans:
         if self.centroids is None or not self.carry_over:
@@ -114,6 +133,9 @@ class TrajectoryClusterer:
         x = embeddings.detach().cpu().double().numpy()
         if self.centroids is not None and x.shape[1] != self.centroids.shape[1]:
             raise ValueError(f"embeddings must have d={self.centroids.shape[1]} (got {x.shape[1]})")
+        for name, v in (("task_ids", task_ids), ("previous_labels", previous_labels)):
+            if v is not None and v.shape != (len(x),):
+                raise ValueError(f"{name} must be [{len(x)}] like the embeddings (got {tuple(v.shape)})")
         candidates = [k for k in self._candidates() if k < len(x)]
         if not candidates:
             raise ValueError(f"need more embeddings than classes (M={len(x)}, n_cl={self.n_cl})")

@@ -33,6 +33,16 @@ PAPER_N_CL: dict[str, int] = {
     "ood5": 4,
 }
 
+# Paper Table "Hyperparameter settings": epsilon is annealed over 50K steps, except 6h_vs_8z (200K).
+PAPER_EPSILON_ANNEAL_STEPS_DEFAULT = 50_000
+PAPER_EPSILON_ANNEAL_STEPS: dict[str, int] = {"6h_vs_8z": 200_000}
+
+
+def paper_epsilon_anneal_steps(task: str) -> int:
+    """The paper's epsilon_T for a task (for the RL config's anneal steps under --method trama)."""
+    return PAPER_EPSILON_ANNEAL_STEPS.get(task.lower(), PAPER_EPSILON_ANNEAL_STEPS_DEFAULT)
+
+
 # `--ablation` names -> the field values they set (paper's ablation study + appendix).
 ABLATIONS: dict[str, dict[str, object]] = {
     "no-init": {"centroid_carry_over": False},
@@ -195,6 +205,11 @@ class TramaConfig:
         if not 2 <= self.n_cl_min <= self.n_cl_max:
             raise UserError(
                 f"trama.n_cl_min ({self.n_cl_min}) and n_cl_max ({self.n_cl_max}) need 2 <= n_cl_min <= n_cl_max"
+            )
+        if self.adaptive_n_cl and self.n_cl is not None and not self.n_cl_min <= self.n_cl <= self.n_cl_max:
+            raise UserError(
+                f"trama.n_cl ({self.n_cl}) must lie in [n_cl_min, n_cl_max] = [{self.n_cl_min}, {self.n_cl_max}] "
+                "when n_cl is adaptive"
             )
         if self.n_codes < 1 or self.latent_dim < 1:
             raise UserError(f"trama.n_codes ({self.n_codes}) and latent_dim ({self.latent_dim}) must be >= 1")

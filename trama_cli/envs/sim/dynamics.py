@@ -1,26 +1,30 @@
-"""One game tick for B envs at once: fire, heal, move, separate, regenerate (spec §2, §6.2).
+"""Game ticks for B envs at once: fire, heal, move, separate, regenerate (spec §2, §6.2).
 
-All tensors are [B, U] (or [B, U, U] for pairs); no Python loop over envs or units. Damage is
-resolved simultaneously: every hit of a tick is summed per victim before it is applied.
+Orders change only between agent steps (agents act, then the enemy trigger runs), so what
+depends on a unit's order target alone is computed once per step (`plan`); `tick` then does only
+what changes every game loop. Tensors are [B, U] (U = A + E, allies first) or [B, P] over the
+P = U(U-1)/2 unit pairs; no Python loop over envs or units. Hits of one tick are summed per
+victim and applied at once (simultaneous resolution, so mutual kills are possible).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from dataclasses import dataclass
 
 import torch
 
 from trama_cli.envs.sim import units as U
-from trama_cli.envs.sim.state import MOVE, NO_ORDER, TARGET, SimState
+from trama_cli.envs.sim.state import MOVE, TARGET, SimState
 from trama_cli.envs.sim.units import UnitTable
 
 REACH_TOLERANCE = 1e-3
+MAP_MAX = 32.0 - 1e-3
 
 
 def pairwise(pos: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """pos [B, U, 2] -> (diff [B, U, U, 2] = pos_j - pos_i, dist [B, U, U])."""
+    """pos [B, U, 2] -> (diff [B, U, U, 2] = pos_j - pos_i, dist [B, U, U]). Used once per step."""
     diff = pos[:, None, :, :] - pos[:, :, None, :]
-    return diff, torch.linalg.vector_norm(diff, dim=-1)
+    return diff, torch.hypot(diff[..., 0], diff[..., 1])
 
 
 def terrain_grid(terrain: str, device: torch.device) -> torch.Tensor | None:
@@ -30,7 +34,7 @@ def terrain_grid(terrain: str, device: torch.device) -> torch.Tensor | None:
     g = torch.zeros(32, 32, dtype=torch.bool, device=device)
     if terrain == "corridor":  # smac_v1_maps.md §3.1: x in [0,32), y in [8,24)
         g[:, 8:24] = True
-    elif terrain == "octagon":  # 6h_vs_8z's plateau interior
+    elif terrain == "octagon":  # 6h_vs_8z's reachable plateau interior
         g[8:22, 10:18] = True
         g[10:20, 8:10] = True
         g[10:20, 18:20] = True
@@ -40,8 +44,8 @@ def terrain_grid(terrain: str, device: torch.device) -> torch.Tensor | None:
 
 
 def pathable(grid: torch.Tensor | None, pos: torch.Tensor) -> torch.Tensor:
-    """[..., 2] -> [...] bool: the cell (int(x), int(y)) is on the map and pathable (SMACv2's check)."""
-    cell = pos.trunc().long()  # Python int() truncates toward zero, as SMACv2 does
+    """[..., 2] -> [...] bool: cell (int(x), int(y)) is on the map and pathable (SMACv2's check)."""
+    cell = pos.trunc().long()  # Python's int() truncates toward zero, as SMACv2 does
     inside = ((cell >= 0) & (cell < 32)).all(-1)
     if grid is None:
         return inside
@@ -49,100 +53,148 @@ def pathable(grid: torch.Tensor | None, pos: torch.Tensor) -> torch.Tensor:
     return inside & grid[c[..., 0], c[..., 1]]
 
 
-def _damage(s: SimState, st: UnitTable, fire: torch.Tensor, dist: torch.Tensor, diff: torch.Tensor,
-            enemy_of: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Sum of raw damage [B, U] and number of hits [B, U] each unit takes this tick."""
+@dataclass
+class Pairs:
+    """Pair structure of a batch, rebuilt at reset: the P = U(U-1)/2 pairs i < j."""
+
+    i: torch.Tensor  # [B, P] long (expanded, for gather: much faster than advanced indexing)
+    j: torch.Tensor  # [B, P] long
+    incidence: torch.Tensor  # [P, U]: +1 at j, -1 at i
+    nudge: torch.Tensor  # [P, 2] a 1e-5 offset per pair, so exactly coincident units still push apart
+    collide: torch.Tensor  # [B, P] bool: same collision class (ground, colossus, air)
+    rsum: torch.Tensor  # [B, P] r_i + r_j
+
+    @staticmethod
+    def build(st: UnitTable) -> Pairs:
+        b, n = st.radius.shape
+        i, j = torch.triu_indices(n, n, 1, device=st.radius.device)
+        inc = torch.zeros(len(i), n, device=st.radius.device)
+        inc[torch.arange(len(i)), j] = 1.0
+        inc[torch.arange(len(i)), i] = -1.0
+        bi, bj = i.expand(b, -1), j.expand(b, -1)
+        cls = st.collision_class
+        angle = torch.arange(len(i), device=inc.device) * 2.399963  # golden angle: distinct directions
+        nudge = 1e-5 * torch.stack([angle.cos(), angle.sin()], -1)
+        return Pairs(bi, bj, inc, nudge, cls.gather(1, bi) == cls.gather(1, bj),
+                     st.radius.gather(1, bi) + st.radius.gather(1, bj))
+
+
+@dataclass
+class Plan:
+    """What one agent step's orders imply for every tick of that step. All [B, U] unless noted."""
+
+    targeting: torch.Tensor  # bool: order is TARGET
+    is_move: torch.Tensor  # [B, U, 1] bool
+    tgt: torch.Tensor  # long
+    tgt2: torch.Tensor  # [B, U, 2] long, tgt expanded for gathers of positions
+    reach: torch.Tensor  # centre distance at which the weapon (heal) reaches the target
+    stop_at: torch.Tensor  # distance to the goal at which the unit stops walking
+    can_fire: torch.Tensor  # bool: a weapon that can hit the target's plane
+    damage: torch.Tensor  # raw damage of one attack on the target (per hit x hits), 0 for splash units
+    hits: torch.Tensor  # hits of one attack, 0 for splash units
+    heal_ok: torch.Tensor  # bool: a medivac ordered onto a bio unit
+    splash: torch.Tensor  # bool
+    any_splash: bool
+    any_heal: bool
+
+
+def plan(s: SimState, st: UnitTable) -> Plan:
     tgt = s.order_target
+    targeting = s.order == TARGET
+    reach = st.weapon_range + st.radius + st.radius.gather(1, tgt)
+    is_move = s.order == MOVE
+    can_fire = targeting & ~st.healer & torch.where(st.air.gather(1, tgt), st.hits_air, st.hits_ground)
+    direct = (st.splash == 0).float()
     per_hit = st.damage + st.bonus_light * st.light.gather(1, tgt) + st.bonus_armored * st.armored.gather(1, tgt)
-    direct = fire & (st.splash == 0)
-    raw = torch.zeros_like(s.hp).scatter_add_(1, tgt, torch.where(direct, per_hit * st.hits, 0.0))
-    hits = torch.zeros_like(s.hp).scatter_add_(1, tgt, torch.where(direct, st.hits, 0.0))
-    splash = fire & (st.splash > 0)
-    if bool(splash.any()):  # few units splash; handle them sparsely, [K, U]
-        b, a = splash.nonzero(as_tuple=True)
-        victims = enemy_of[b, a] & s.alive[b] & ~st.air[b]  # splash hits enemy ground units only
-        t = tgt[b, a]
-        line = st.splash[b, a] == 1
-        # Colossus: a 2.8 x 0.3 segment through the target, perpendicular to the shot.
-        shot = diff[b, a, t]  # [K, 2] attacker -> target
-        perp = torch.stack([-shot[:, 1], shot[:, 0]], -1) / dist[b, a, t].clamp(min=1e-6)[:, None]
-        rel = s.pos[b] - s.pos[b, t][:, None, :]  # [K, U, 2] target -> victim
-        along = (rel * perp[:, None, :]).sum(-1).clamp(-U.COLOSSUS_LINE_HALF_LENGTH, U.COLOSSUS_LINE_HALF_LENGTH)
-        off = torch.linalg.vector_norm(rel - along[..., None] * perp[:, None, :], dim=-1)
-        on_line = off <= st.radius[b] + U.COLOSSUS_LINE_HALF_WIDTH
-        in_burst = dist[b, a] <= U.BANELING_BURST_RADIUS + st.radius[b]
-        hit = victims & torch.where(line[:, None], on_line, in_burst)
-        hit[torch.arange(len(b), device=b.device), t] = True  # the target itself is always hit
-        dmg = st.damage[b, a][:, None] + st.bonus_light[b, a][:, None] * st.light[b] \
-            + st.bonus_armored[b, a][:, None] * st.armored[b]
-        n = st.hits[b, a][:, None] * hit
-        raw.index_put_((b,), dmg * n, accumulate=True)
-        hits.index_put_((b,), n.float(), accumulate=True)
-    return raw, hits
+    heal_ok = targeting & st.healer & st.bio.gather(1, tgt)
+    splash = can_fire & (st.splash > 0)
+    return Plan(targeting=targeting, is_move=is_move[..., None], tgt=tgt, tgt2=tgt[..., None].expand(-1, -1, 2),
+                reach=reach + REACH_TOLERANCE, stop_at=torch.where(is_move, 0.0, reach), can_fire=can_fire,
+                damage=per_hit * st.hits * direct, hits=st.hits * direct, heal_ok=heal_ok, splash=splash,
+                any_splash=bool(splash.any()), any_heal=bool(heal_ok.any()))
 
 
-def _apply_damage(s: SimState, st: UnitTable, raw: torch.Tensor, hits: torch.Tensor) -> None:
-    """Shields absorb first; what spills to HP loses armor once per spilling hit (minimum 0.5 per hit)."""
+def _splash(s: SimState, st: UnitTable, fire: torch.Tensor, n_agents: int, raw: torch.Tensor,
+            hits: torch.Tensor) -> None:
+    """Add colossus-line and baneling-burst hits of the firing splash units to raw/hits (sparse, [K, U])."""
+    b, a = fire.nonzero(as_tuple=True)
+    t = s.order_target[b, a]
+    team = torch.arange(s.pos.shape[1], device=b.device) >= n_agents  # [U] True for enemies
+    victims = (team[None, :] != (a >= n_agents)[:, None]) & s.alive[b] & ~st.air[b]  # enemy ground units
+    pos_b = s.pos[b]  # [K, U, 2]
+    centre = pos_b[torch.arange(len(b), device=b.device), t]  # [K, 2] the target
+    shot = centre - s.pos[b, a]
+    perp = torch.stack([-shot[:, 1], shot[:, 0]], -1) / torch.hypot(shot[:, 0], shot[:, 1]).clamp(min=1e-6)[:, None]
+    rel = pos_b - centre[:, None, :]  # [K, U, 2] target -> victim
+    along = (rel * perp[:, None, :]).sum(-1).clamp(-U.COLOSSUS_LINE_HALF_LENGTH, U.COLOSSUS_LINE_HALF_LENGTH)
+    off = (rel - along[..., None] * perp[:, None, :]).norm(dim=-1)
+    on_line = off <= st.radius[b] + U.COLOSSUS_LINE_HALF_WIDTH
+    from_self = (pos_b - s.pos[b, a][:, None, :]).norm(dim=-1)
+    in_burst = from_self <= U.BANELING_BURST_RADIUS + st.radius[b]
+    hit = victims & torch.where((st.splash[b, a] == 1)[:, None], on_line, in_burst)
+    hit[torch.arange(len(b), device=b.device), t] = True  # the target itself is always hit
+    per_hit = st.damage[b, a][:, None] + st.bonus_light[b, a][:, None] * st.light[b] \
+        + st.bonus_armored[b, a][:, None] * st.armored[b]
+    n = st.hits[b, a][:, None] * hit
+    raw.index_put_((b,), per_hit * n, accumulate=True)
+    hits.index_put_((b,), n, accumulate=True)
+
+
+def apply_damage(s: SimState, st: UnitTable, raw: torch.Tensor, hits: torch.Tensor) -> None:
+    """Shields absorb first; what spills to HP loses armor once per spilling hit (at least 0.5 per hit).
+
+    raw [B, U]: summed damage of the tick's hits on each unit; hits [B, U]: their number. With
+    equal hits, n_spill is exactly the number of hits not fully absorbed by the shield.
+    """
     absorbed = torch.minimum(s.shield, raw)
     spill = raw - absorbed
     mean_hit = raw / hits.clamp(min=1.0)
-    # With equal hits this is exactly the number of hits not fully absorbed by the shield.
     n_spill = torch.minimum((spill / mean_hit.clamp(min=1e-6) - 1e-4).ceil().clamp(min=0.0), hits)
-    hp_loss = torch.where(spill > 0, torch.maximum(spill - st.armor * n_spill, U.MIN_DAMAGE_PER_HIT * n_spill), 0.0)
+    hp_loss = torch.maximum(spill - st.armor * n_spill, U.MIN_DAMAGE_PER_HIT * n_spill) * (spill > 0)
     s.shield = s.shield - absorbed
     s.hp = (s.hp - hp_loss).clamp(min=0.0)
-    s.since_damage = torch.where(raw > 0, 0.0, s.since_damage)
+    s.since_damage = s.since_damage * (raw <= 0)
 
 
-def tick(s: SimState, st: UnitTable, enemy_of: torch.Tensor, collide: torch.Tensor, grid: torch.Tensor | None,
-         dt: float, orders: Callable[[torch.Tensor], None] | None = None) -> None:
-    """Advance every env by dt game loops (in place). enemy_of/collide: [B, U, U] bool pair tables.
+def tick(s: SimState, st: UnitTable, p: Plan, pairs: Pairs, grid: torch.Tensor | None, dt: float, n_agents: int,
+         shields: bool) -> None:
+    """Advance every env by dt game loops, in place."""
+    active = p.targeting & s.alive.gather(1, p.tgt) & s.alive
+    goal = torch.where(p.is_move, s.order_point, s.pos.gather(1, p.tgt2))
+    to_goal = goal - s.pos
+    d_goal = torch.hypot(to_goal[..., 0], to_goal[..., 1])  # for a TARGET order: the distance to the target
+    fire = active & p.can_fire & (d_goal <= p.reach) & (s.cooldown <= 0)
+    if bool(fire.any()):
+        raw = torch.zeros_like(s.hp).scatter_add_(1, p.tgt, p.damage * fire)
+        hits = torch.zeros_like(s.hp).scatter_add_(1, p.tgt, p.hits * fire)
+        splashing = fire & p.splash if p.any_splash else None
+        if splashing is not None and bool(splashing.any()):
+            _splash(s, st, splashing, n_agents, raw, hits)
+            s.hp = s.hp * ~(splashing & (st.splash == 2))  # a baneling dies in its own burst
+        apply_damage(s, st, raw, hits)
+        s.cooldown = torch.where(fire, st.cooldown, s.cooldown)
+    if p.any_heal:  # medivac: 9 HP per second at 1 energy per 3 HP while in reach of a hurt bio unit
+        healing = active & p.heal_ok & (d_goal <= p.reach)
+        missing = (st.hp - s.hp).gather(1, p.tgt)
+        amount = torch.minimum(torch.minimum(missing, s.energy * U.HP_PER_ENERGY),
+                               torch.full_like(missing, U.HEAL_PER_LOOP * dt)) * healing
+        s.hp = torch.minimum(s.hp.scatter_add(1, p.tgt, amount), st.hp) * (s.hp > 0)
+        s.energy = s.energy - amount / U.HP_PER_ENERGY
 
-    `orders(dist)` (the enemy AI) may change orders after this tick's distances are known.
-    """
-    diff, dist = pairwise(s.pos)
-    if orders is not None:
-        orders(dist)
-    tgt = s.order_target
-    tgt_alive = s.alive.gather(1, tgt)
-    has_target = (s.order == TARGET) & tgt_alive & s.alive
-    d_tgt = dist.gather(2, tgt[..., None]).squeeze(-1)
-    reach = st.weapon_range + st.radius + st.radius.gather(1, tgt)
-    in_reach = d_tgt <= reach + REACH_TOLERANCE
-    can_hit = torch.where(st.air.gather(1, tgt), st.hits_air, st.hits_ground)
-    fire = has_target & in_reach & can_hit & (s.cooldown <= 0)
+    # Walk toward a MOVE point, or toward the target until it is within reach.
+    moving = s.alive & (p.is_move[..., 0] | active)
+    step = torch.minimum((d_goal - p.stop_at).clamp(min=0.0), st.speed_per_loop * dt) * moving
+    new_pos = s.pos + to_goal * (step / d_goal.clamp(min=1e-6))[..., None]
 
-    # Heal (medivac): a channel, not a weapon; 9 HP per second at 1 energy per 3 HP, bio targets only.
-    heal_on = has_target & st.healer & in_reach & st.bio.gather(1, tgt)
-    missing = (st.hp - s.hp).gather(1, tgt)
-    heal = torch.where(heal_on, torch.minimum(torch.minimum(missing, s.energy * U.HP_PER_ENERGY),
-                                              torch.full_like(missing, U.HEAL_PER_LOOP * dt)), 0.0)
-
-    raw, hits = _damage(s, st, fire, dist, diff, enemy_of)
-    _apply_damage(s, st, raw, hits)
-    s.hp = torch.minimum(s.hp.scatter_add(1, tgt, heal), st.hp) * (s.hp > 0)
-    s.energy = s.energy - heal / U.HP_PER_ENERGY
-    s.cooldown = torch.where(fire, st.cooldown, s.cooldown)
-    s.hp = torch.where(fire & (st.splash == 2), 0.0, s.hp)  # a baneling dies in its own burst
-
-    # Movement: toward a MOVE point, or toward a target until it is within weapon (heal) reach.
-    point = torch.where((s.order == MOVE)[..., None], s.order_point, s.pos.gather(1, tgt[..., None].expand(-1, -1, 2)))
-    to_goal = point - s.pos
-    d_goal = torch.where(s.order == MOVE, torch.linalg.vector_norm(to_goal, dim=-1), d_tgt)
-    stop_at = torch.where(s.order == MOVE, 0.0, reach)
-    moving = s.alive & ((s.order == MOVE) | has_target)
-    step = torch.minimum((d_goal - stop_at).clamp(min=0.0), st.speed_per_loop * dt) * moving
-    new_pos = s.pos + to_goal / d_goal.clamp(min=1e-6)[..., None] * step[..., None]
-    arrived = (s.order == MOVE) & (d_goal <= st.speed_per_loop * dt)
-    s.order = torch.where(arrived | ((s.order == TARGET) & ~tgt_alive), NO_ORDER, s.order)
-
-    # Soft separation of overlapping units of one collision class (ground, colossus, air), from
-    # this tick's distances: each unit of an overlapping pair steps back by half the overlap.
-    both = collide & s.alive[:, :, None] & s.alive[:, None, :]
-    overlap = ((st.radius[:, :, None] + st.radius[:, None, :] - dist).clamp(min=0.0) * both)
-    push = (diff / dist.clamp(min=1e-6)[..., None] * (0.5 * overlap)[..., None]).sum(2)
-    new_pos = (new_pos - push).clamp(0.0, 32.0 - 1e-3)
-    if grid is not None:  # slide along walls: keep the axis that stays pathable
+    # Soft separation: each unit of an overlapping pair (same collision class, both alive) steps
+    # back by half the overlap. Pairs as [B, P]; the incidence matmul scatters pushes onto units.
+    diff = torch.einsum("pu,bud->bpd", pairs.incidence, new_pos) + pairs.nudge  # [B, P, 2] pos_j - pos_i
+    dist = torch.hypot(diff[..., 0], diff[..., 1])
+    both = pairs.collide & s.alive.gather(1, pairs.i) & s.alive.gather(1, pairs.j)
+    coef = (pairs.rsum - dist).clamp(min=0.0) * both / (2.0 * dist.clamp(min=1e-6))
+    new_pos = new_pos + torch.einsum("bpd,pu->bud", diff * coef[..., None], pairs.incidence)
+    new_pos = new_pos.clamp(0.0, MAP_MAX)
+    if grid is not None:  # slide along walls: keep whichever axis stays pathable
         slide_x = torch.stack([new_pos[..., 0], s.pos[..., 1]], -1)
         slide_y = torch.stack([s.pos[..., 0], new_pos[..., 1]], -1)
         new_pos = torch.where(pathable(grid, new_pos)[..., None], new_pos,
@@ -150,12 +202,17 @@ def tick(s: SimState, st: UnitTable, enemy_of: torch.Tensor, collide: torch.Tens
                                           torch.where(pathable(grid, slide_y)[..., None], slide_y, s.pos)))
     s.pos = torch.where(s.alive[..., None], new_pos, s.pos)
 
-    # Regeneration and timers (spec §2 regeneration table).
+    # Timers and regeneration (spec §2): shields after 10 s without damage; zerg HP; medivac energy.
     s.cooldown = (s.cooldown - dt).clamp(min=0.0)
     s.since_damage = s.since_damage + dt
-    regen = (s.since_damage >= U.SHIELD_REGEN_DELAY_LOOPS) & s.alive
-    s.shield = torch.where(regen, torch.minimum(s.shield + U.SHIELD_REGEN_PER_LOOP * dt, st.shield), s.shield)
-    s.hp = torch.where(st.zerg & (s.hp > 0), torch.minimum(s.hp + U.ZERG_REGEN_PER_LOOP * dt, st.hp), s.hp)
-    s.energy = torch.where(st.healer, (s.energy + U.ENERGY_REGEN_PER_LOOP * dt).clamp(max=U.MEDIVAC_MAX_ENERGY),
-                           s.energy)
+    if shields:
+        regen = (s.since_damage >= U.SHIELD_REGEN_DELAY_LOOPS) & s.alive
+        s.shield = torch.minimum(s.shield + (U.SHIELD_REGEN_PER_LOOP * dt) * regen, st.shield)
     s.alive = s.hp > 0
+
+
+def regenerate_slow(s: SimState, st: UnitTable, loops: float) -> None:
+    """Zerg HP and medivac energy regeneration over `loops` (applied once per step: both are tiny)."""
+    s.hp = torch.where(st.zerg & s.alive, torch.minimum(s.hp + U.ZERG_REGEN_PER_LOOP * loops, st.hp), s.hp)
+    s.energy = torch.where(st.healer, (s.energy + U.ENERGY_REGEN_PER_LOOP * loops).clamp(max=U.MEDIVAC_MAX_ENERGY),
+                           s.energy)

@@ -1,8 +1,7 @@
-"""What the enemy does (spec §6.3; smac_v1_maps.md §4.1), run once per tick before the tick's fire.
+"""What the enemy does (spec §6.3; smac_v1_maps.md §4.1), run once per agent step after the agents' orders.
 
-SMACv2 (`smacv2_trigger`): the map trigger orders every idle enemy to attack the closest living
-ally, and it focuses that ally until the ally dies. Running it every tick rather than every 8
-loops stands in for SC2's auto-acquire of idle units between trigger periods.
+SMACv2 (`smacv2_trigger`): the map trigger (every 0.5 game s = one agent step) orders every idle
+enemy to attack the closest living ally, and it focuses that ally until the ally dies.
 SMAC v1 (`attack_move`): enemies attack-move to the ally spawn point; an idle enemy engages the
 nearest attackable ally within its sight, otherwise walks on to the point.
 Ground units never target air: they pick the nearest ally they can hit (if there is none, they

@@ -10,7 +10,7 @@ import torch
 
 from trama_cli.envs.api import StepResult
 from trama_cli.envs.sim import rewards
-from trama_cli.envs.sim.dynamics import terrain_grid, tick
+from trama_cli.envs.sim.dynamics import Pairs, pairwise, plan, regenerate_slow, terrain_grid, tick
 from trama_cli.envs.sim.enemy_ai import enemy_orders
 from trama_cli.envs.sim.features import make_layout, observe, ranges
 from trama_cli.envs.sim.spawn import Spawn, draw_spawn, full_health
@@ -64,9 +64,6 @@ class SimEnv:
         self.grid = terrain_grid(task.terrain, self.device)
         self.fixed_spawn = fixed_spawn
         self.task_labels: list[str] = task.task_labels
-        a, u = task.n_agents, task.n_agents + task.n_enemies
-        team = torch.arange(u, device=self.device) >= a
-        self.enemy_of = (team[:, None] != team[None, :]).expand(n_envs, u, u)
         self.attack_point = torch.tensor(task.enemy_attack_point, device=self.device)
         self.move_vectors = torch.tensor(_MOVE_VECTORS, device=self.device) * MOVE_AMOUNT
         self.env_info = _env_info(task)
@@ -113,7 +110,10 @@ class SimEnv:
         fresh = self._fresh(spawn, rows)
         self.s.assign(rows, fresh)
         self.st = unit_stats(self.table, self.s.types)
-        self.collide = self.st.collision_class[:, :, None] == self.st.collision_class[:, None, :]
+        self.pairs = Pairs.build(self.st)
+        self.has_shields = bool((self.st.shield > 0).any())
+        self.has_slow_regen = bool((self.st.zerg | self.st.healer).any())
+        self.has_healers = bool(self.st.healer[:, self.task.n_agents:].any())
         self.sight, self.shoot = ranges(self.task, self.st)
         keep = None if mask is None else ~mask
         self._refresh(keep, tag_twice=True)
@@ -130,15 +130,18 @@ class SimEnv:
             self._check(actions, running)
         s.last_action = torch.where(running[:, None], actions, s.last_action)
         self._orders(actions)
+        enemy_orders(s, self.st, self._dist, a, self.task.enemy_ai, self.attack_point, self.has_healers)
         prev_total = s.hp + s.shield
-        has_healers = bool(self.st.healer[:, a:].any())
-
-        def ai(dist: torch.Tensor) -> None:
-            enemy_orders(s, self.st, dist, a, self.task.enemy_ai, self.attack_point, has_healers)
-
+        p = plan(s, self.st)
         dt = LOOPS_PER_STEP / self.ticks_per_step
         for _ in range(self.ticks_per_step):  # a loop over ticks, never over envs or units
-            tick(s, self.st, self.enemy_of, self.collide, self.grid, dt, ai)
+            tick(s, self.st, p, self.pairs, self.grid, dt, a, self.has_shields)
+        if self.has_slow_regen:
+            regenerate_slow(s, self.st, LOOPS_PER_STEP)
+        # Orders end when a MOVE point is reached or a TARGET has died.
+        reached = (s.order == MOVE) & ((s.order_point - s.pos).abs().amax(-1) < 1e-4)
+        gone = (s.order == TARGET) & ~s.alive.gather(1, s.order_target)
+        s.order = torch.where(reached | gone | ~s.alive, NO_ORDER, s.order)
         s.steps = s.steps + 1
         lost, won, draw = rewards.game_end(self.task, s, self.st)
         reward = rewards.step_reward(self.task, s, prev_total, lost, won)
@@ -209,8 +212,10 @@ class SimEnv:
     def _refresh(self, keep: torch.Tensor | None, tag_twice: bool) -> None:
         """Recompute obs/state/avail once; rows where keep [B] is True keep their cache and tags."""
         old_tagger = self.s.tagger.clone()
+        diff, dist = pairwise(self.s.pos)
+        self._dist = dist  # reused by the enemy trigger at the next step (positions do not change in between)
         obs, state, avail = observe(self.s, self.st, self.layout, self.sight, self.shoot, self.grid, self.gen,
-                                    tag_twice)
+                                    diff, dist, tag_twice)
         if keep is None or not hasattr(self, "_obs"):
             self._obs, self._state, self._avail = obs, state, avail
             return

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import torch
 
-from trama_cli.envs.sim.dynamics import pairwise, pathable
+from trama_cli.envs.sim.dynamics import pathable
 from trama_cli.envs.sim.state import SimState
 from trama_cli.envs.sim.units import TYPE_ID, UNIT_NAMES, UnitTable
 from trama_cli.tasks import Task
@@ -104,15 +104,14 @@ def enemy_gate(s: SimState, lay: Layout, sight_a: torch.Tensor, d_ae: torch.Tens
 
 
 def observe(s: SimState, st: UnitTable, lay: Layout, sight: torch.Tensor, shoot: torch.Tensor,
-            grid: torch.Tensor | None, gen: torch.Generator, tag_twice: bool = False,
-            ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+            grid: torch.Tensor | None, gen: torch.Generator, diff: torch.Tensor, dist: torch.Tensor,
+            tag_twice: bool = False) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """(obs [B, A, obs], state [B, state], avail [B, A, n]) of the current state.
 
-    tag_twice: after reset SMACv2 calls get_obs() twice (reset's own call, then the runner's);
-    the first call's tags are visible to the second.
+    diff [B, U, U, 2], dist [B, U, U]: pairwise(s.pos). tag_twice: after reset SMACv2 calls
+    get_obs() twice (reset's own call, then the runner's); the first call's tags reach the second.
     """
     a, e = lay.n_agents, lay.n_enemies
-    diff, dist = pairwise(s.pos)
     avail = avail_actions(s, st, lay, shoot, dist, grid)
     hp, sh = _health(s, st)
     bits = lay.type_bits[s.types]  # [B, U, T]

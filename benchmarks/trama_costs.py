@@ -1,0 +1,143 @@
+"""Costs of TRAMA's own modules per call, as the paper's Table "Computational costs of TRAMA modules".
+
+Targets (issue 4, §7): clustering at M = 5000 <= 0.3 s; classifier training per call <= 2 s.
+Paper (RTX 3090/4090 machines): clustering 0.13-0.3 s, classifier training 2-15 s.
+
+    .venv/bin/python benchmarks/trama_costs.py [--threads 1] [--repeats 5] [--code-schedule]
+
+prints CSV rows `benchmark,case,metric,value,unit`. Embeddings are a synthetic 4-task mixture in d = 4
+(the cost of K-means and of f_psi depends on M, d and n_cl, not on where the embeddings came from).
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+from collections.abc import Callable
+
+import torch
+
+from trama_cli.nets.trajectory_class import ClassPredictor, predictor_loss
+from trama_cli.nets.vqvae import StateVQVAE
+from trama_cli.trama.classifier import ClassifierTrainer
+from trama_cli.trama.clustering import TrajectoryClusterer
+from trama_cli.trama.config import TramaConfig
+from trama_cli.trama.coverage import batch_coverage_weights
+
+HEADER = "benchmark,case,metric,value,unit"
+
+
+def synthetic_embeddings(m: int, n_tasks: int = 4, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
+    """[M, 4] sum-like embeddings (scale ~ tens, as sums over ~60 steps of codebook vectors) and task ids [M]."""
+    g = torch.Generator().manual_seed(seed)
+    centers = torch.randn(n_tasks, 4, generator=g) * 20
+    ids = torch.randint(n_tasks, (m,), generator=g)
+    return centers[ids] + 8 * torch.randn(m, 4, generator=g), ids
+
+
+def median_seconds(fn: Callable[[], object], repeats: int) -> float:
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def clustering_costs(m: int = 5000, repeats: int = 5) -> dict[str, float]:
+    """Seconds per clustering call: first (k-means++, 10 restarts), carry-over (1 run), adaptive (3 n_cl)."""
+    cfg = TramaConfig()
+    x, ids = synthetic_embeddings(m)
+
+    def first() -> None:
+        TrajectoryClusterer(4, seed=0, silhouette_sample_size=cfg.silhouette_sample_size).fit(x, ids)
+
+    warm = TrajectoryClusterer(4, seed=0, silhouette_sample_size=cfg.silhouette_sample_size)
+    warm.fit(x, ids)
+    adaptive = TrajectoryClusterer(
+        4, seed=0, adaptive=True, silhouette_sample_size=cfg.silhouette_sample_size
+    )
+    adaptive.fit(x, ids)
+    return {
+        "first_kmeanspp_n_init10": median_seconds(first, repeats),
+        "carry_over_n_init1": median_seconds(lambda: warm.fit(x, ids), repeats),
+        "adaptive_3_candidates": median_seconds(lambda: adaptive.fit(x, ids), repeats),
+    }
+
+
+def classifier_cost(m: int = 5000, repeats: int = 3, *, code_schedule: bool = False) -> tuple[float, float]:
+    """(seconds per f_psi training call, final loss) on M clustered embeddings with the config's schedule
+    (paper default: 300 full-batch epochs) or the released code's (floor(M/32) epochs of minibatch 32)."""
+    cfg = TramaConfig()
+    x, ids = synthetic_embeddings(m)
+    labels = TrajectoryClusterer(4, seed=0).fit(x).labels
+    epochs, batch = (None, 32) if code_schedule else (cfg.classifier_epochs, cfg.classifier_batch_size)
+    trainer = ClassifierTrainer(4, lr=cfg.classifier_lr, epochs=epochs, batch_size=batch, seed=0)
+    losses: list[float] = []
+    seconds = median_seconds(lambda: losses.append(trainer.fit(x, labels, 4)), repeats)
+    return seconds, losses[0]
+
+
+def vqvae_update_cost(batch: int = 32, T: int = 71, state_dim: int = 130, repeats: int = 10) -> float:
+    """Seconds per VQ-VAE step on one learner batch [32, T, 130] (loss with J(t,k), backward, Adam)."""
+    torch.manual_seed(0)
+    model = StateVQVAE(state_dim)
+    opt = torch.optim.Adam(model.parameters(), lr=5e-4)
+    states, mask = torch.randn(batch, T, state_dim), torch.ones(batch, T, dtype=torch.bool)
+    labels = torch.randint(4, (batch,))
+
+    def step() -> None:
+        w = batch_coverage_weights(labels, T, n_codes=256, n_cl=4)
+        losses, _ = model.loss(states, mask, w)
+        opt.zero_grad()
+        losses.total.backward()
+        opt.step()
+
+    step()
+    return median_seconds(step, repeats)
+
+
+def predictor_update_cost(batch: int = 32, T: int = 71, n_agents: int = 5, input_dim: int = 108) -> float:
+    """Seconds for pi_zeta's unroll + cross-entropy + backward on one learner batch [32, T, 5, 108]
+    (what TRAMA adds to a QPLEX update besides the wider Q-network input)."""
+    torch.manual_seed(0)
+    net = ClassPredictor(input_dim, 4)
+    x, labels = torch.randn(batch, T, n_agents, input_dim), torch.randint(4, (batch,))
+    mask = torch.ones(batch, T, dtype=torch.bool)
+
+    def step() -> None:
+        net.zero_grad()
+        predictor_loss(net(x)[0], labels, mask).backward()
+
+    step()
+    return median_seconds(step, 10)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
+    parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument(
+        "--code-schedule", action="store_true", help="also time the released code's f_psi schedule"
+    )
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    print(HEADER)
+    for case, s in clustering_costs(repeats=args.repeats).items():
+        print(f"trama_costs,clustering_M5000_{case},seconds_median,{s:.4f},s")
+    print("trama_costs,clustering_M5000,target_max,0.3,s")
+    seconds, loss = classifier_cost(repeats=max(1, args.repeats // 2))
+    print(f"trama_costs,classifier_M5000_paper_fullbatch300,seconds_median,{seconds:.4f},s")
+    print(f"trama_costs,classifier_M5000_paper_fullbatch300,final_loss,{loss:.4f},nats")
+    print("trama_costs,classifier_M5000,target_max,2.0,s")
+    if args.code_schedule:
+        seconds, loss = classifier_cost(repeats=1, code_schedule=True)
+        print(f"trama_costs,classifier_M5000_code_minibatch32,seconds_median,{seconds:.4f},s")
+        print(f"trama_costs,classifier_M5000_code_minibatch32,final_loss,{loss:.4f},nats")
+    print(f"trama_costs,vqvae_update_B32_T71_S130,seconds_median,{vqvae_update_cost():.4f},s")
+    print(f"trama_costs,predictor_update_B32_T71_A5_F108,seconds_median,{predictor_update_cost():.4f},s")
+
+
+if __name__ == "__main__":
+    main()

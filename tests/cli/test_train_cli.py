@@ -1,0 +1,107 @@
+"""`trama train` / `trama evaluate` in-process on the embedded simulator with a tiny configuration."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import torch
+from typer.testing import CliRunner
+
+from trama_cli.cli.app import app
+from trama_cli.cli.train import resolve_new_config
+from trama_cli.config import load_config_yaml
+from trama_cli.runs import read_metrics
+
+TINY = [
+    "--set", "test.episodes=2", "--set", "learner.batch_size_episodes=2", "--set", "buffer.capacity_episodes=16",
+    "--set", "checkpoint.interval_steps=100", "--set", "test.interval_steps=150", "--set", "log.interval_steps=100",
+]
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    torch.set_num_threads(1)
+    runs = tmp_path_factory.mktemp("runs")
+    result = CliRunner().invoke(
+        app, ["train", "surcomb4", "--method", "qplex", "--t-max", "200", "--batch-envs", "2", "--seed", "3",
+              "--runs-dir", str(runs), *TINY],
+    )
+    assert result.exit_code == 0, result.output
+    return runs / "surcomb4" / "qplex" / "qplex_seed3"
+
+
+def snapshot(root: Path) -> dict[str, tuple[int, int]]:
+    return {str(p.relative_to(root)): (p.stat().st_size, p.stat().st_mtime_ns) for p in root.rglob("*")}
+
+
+def test_train_creates_the_run_folder(trained):
+    for name in ("config.yaml", "run.json", "metrics.csv", "checkpoints/best/state.pt"):
+        assert (trained / name).exists(), name
+    cfg = load_config_yaml((trained / "config.yaml").read_text())
+    expected = resolve_new_config("surcomb4", "qplex", 3, 200, 2, [a for a in TINY if a != "--set"])
+    assert cfg == expected and cfg.explore.epsilon_anneal_steps == 50_000
+    keys = {r["key"] for r in read_metrics(trained / "metrics.csv")}
+    assert {"test/return_mean", "test/battle_won_mean", "train/epsilon"} <= keys
+    assert any(k.startswith("test/return_mean/") for k in keys)  # per-task rows
+
+
+def test_evaluate_writes_per_episode_rows(trained):
+    result = CliRunner().invoke(app, ["evaluate", str(trained), "--episodes", "3", "--task", "ood1", "--seed", "1"])
+    assert result.exit_code == 0, result.output
+    assert "ood1: return" in result.output and "±" in result.output
+    out = trained / "eval" / "latest_ood1_seed1.csv"
+    lines = out.read_text().splitlines()
+    assert lines[0].startswith("task,task_id,task_label,seed,episode,return,won,length,dead_allies,dead_enemies")
+    assert len(lines) == 4
+
+
+def test_resume_extends_a_finished_run(trained, tmp_path):
+    import shutil
+
+    copy = tmp_path / "copy"
+    shutil.copytree(trained, copy)
+    before = read_metrics(copy / "metrics.csv")
+    result = CliRunner().invoke(app, ["train", "--resume", str(copy), "--t-max", "300"])
+    assert result.exit_code == 0, result.output
+    after = read_metrics(copy / "metrics.csv")
+    assert after[: len(before)] == before and len(after) > len(before)
+    assert max(int(r["t_env"]) for r in after) >= 300
+
+
+def bad_inputs(trained: Path, runs: Path) -> list[tuple[list[str], str]]:
+    corrupt = runs / "corrupt"
+    return [
+        (["train", "surcomb4", "--method", "nope", "--runs-dir", str(runs)], "unknown method 'nope'"),
+        (["train", "surcomb5", "--runs-dir", str(runs)], "unknown task 'surcomb5'"),
+        (["train", "surcomb4", "--set", "learner.nope=1", "--runs-dir", str(runs)], "unknown config key"),
+        (["train", "surcomb4", "--set", "learner.lr=fast", "--runs-dir", str(runs)], "learner.lr expects float"),
+        (["train", "--resume", str(runs / "missing")], "is not a run folder"),
+        (["evaluate", str(runs / "missing")], "is not a run folder"),
+        (["train", "surcomb4", "--method", "qplex", "--seed", "3", "--runs-dir", str(trained.parents[2])], "already exists"),
+        (["train", "--resume", str(corrupt)], "corrupt or unreadable"),
+        (["evaluate", str(corrupt)], "corrupt or unreadable"),
+        (["evaluate", str(trained), "--task", "5m_vs_6m", "--episodes", "1"], "use a task with the same shapes"),
+        (["evaluate", str(trained), "--checkpoint", "123456"], "not found"),
+        (["train", "--resume", str(trained), "--set", "seed=1"], "only --t-max"),
+    ]
+
+
+def test_bad_input_is_one_line_exit_2_and_changes_nothing(trained, tmp_path):
+    import shutil
+
+    runs = tmp_path / "runs"
+    runs.mkdir()
+    corrupt = runs / "corrupt"
+    shutil.copytree(trained, corrupt)
+    latest = max((p for p in (corrupt / "checkpoints").iterdir() if p.name.isdigit()), key=lambda p: int(p.name))
+    (latest / "state.pt").write_bytes(b"garbage")
+    cases = bad_inputs(trained, runs)
+    before_runs, before_trained = snapshot(runs), snapshot(trained)
+    for args, message in cases:
+        result = CliRunner().invoke(app, args)
+        assert result.exit_code == 2, (args, result.output)
+        lines = [ln for ln in result.output.splitlines() if ln.strip()]
+        assert len(lines) == 1 and message in lines[0], (args, result.output)
+        assert snapshot(runs) == before_runs, args
+        assert snapshot(trained) == before_trained, args

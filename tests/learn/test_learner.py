@@ -1,0 +1,173 @@
+"""The TD maths on hand-computed batches, masking, and learner invariants."""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import replace
+
+import pytest
+import torch
+
+from trama_cli.config import Config
+from trama_cli.learn.episodes import Episodes
+from trama_cli.learn.learner import QLearner, bootstrap_values, masked_td_loss, td_targets
+from trama_cli.learn.methods import EnvSpec, build_method
+from trama_cli.nets.agent import RNNAgent, agent_input_dim
+
+SPEC = EnvSpec(n_agents=2, n_actions=3, obs_dim=4, state_dim=7, episode_limit=5, unit_dim=3)
+
+
+def test_double_q_target_on_a_hand_computed_batch():
+    q_online = torch.tensor([[[[1.0, 5.0, 2.0], [3.0, 0.0, 9.0]]]])  # [B=1, T=1, A=2, n=3]
+    q_target = torch.tensor([[[[10.0, 20.0, 30.0], [7.0, 8.0, 100.0]]]])
+    avail = torch.tensor([[[[True, True, False], [True, True, False]]]])
+    chosen, best_max, best = bootstrap_values(q_online, q_target, avail, double_q=True)
+    # online argmax over available: agent 0 -> 1, agent 1 -> 0 (9.0 is unavailable)
+    assert best.tolist() == [[[1, 0]]]
+    assert chosen.tolist() == [[[20.0, 7.0]]]
+    assert best_max.tolist() == [[[20.0, 8.0]]]
+    reward, terminated = torch.tensor([[1.0]]), torch.tensor([[False]])
+    y = td_targets(reward, terminated, chosen.sum(-1), gamma=0.9)  # VDN: Q_tot = sum
+    assert y.item() == pytest.approx(1.0 + 0.9 * 27.0)
+    single, _, _ = bootstrap_values(q_online, q_target, avail, double_q=False)
+    assert td_targets(reward, terminated, single.sum(-1), 0.9).item() == pytest.approx(1.0 + 0.9 * 28.0)
+    assert td_targets(reward, torch.tensor([[True]]), chosen.sum(-1), 0.9).item() == pytest.approx(1.0)
+
+
+def test_masked_td_loss_ignores_padded_steps():
+    q_tot = torch.tensor([[1.0, 2.0, 100.0]])
+    targets = torch.tensor([[0.0, 0.0, -100.0]])
+    mask = torch.tensor([[True, True, False]])
+    loss, td_abs = masked_td_loss(q_tot, targets, mask)
+    assert loss.item() == pytest.approx((1 + 4) / 2)
+    assert td_abs.item() == pytest.approx(1.5)
+
+
+def make_batch(seed: int = 0, lengths=(3, 1), terminal=(True, False)) -> Episodes:
+    g = torch.Generator().manual_seed(seed)
+    b, t, a, n = len(lengths), max(lengths), SPEC.n_agents, SPEC.n_actions
+    lengths_t = torch.tensor(lengths)
+    filled = torch.arange(t)[None] < lengths_t[:, None]
+    terminated = (torch.arange(t)[None] == (lengths_t - 1)[:, None]) & torch.tensor(terminal)[:, None]
+    avail = torch.rand(b, t + 1, a, n, generator=g) > 0.3
+    avail[..., 0] = True
+    return Episodes(
+        obs=torch.randn(b, t + 1, a, SPEC.obs_dim, generator=g),
+        state=torch.randn(b, t + 1, SPEC.state_dim, generator=g),
+        avail=avail,
+        actions=torch.zeros(b, t, a, dtype=torch.long),
+        reward=torch.randn(b, t, generator=g),
+        terminated=terminated,
+        filled=filled,
+        lengths=lengths_t,
+        task_ids=torch.zeros(b, dtype=torch.long),
+    )
+
+
+def make_learner(method: str = "qmix", seed: int = 0) -> QLearner:
+    torch.manual_seed(seed)
+    cfg = Config(method=method)
+    cfg = replace(cfg, learner=replace(cfg.learner, target_update_interval_episodes=20))
+    m = build_method(cfg, SPEC, torch.Generator().manual_seed(0))
+    agent = RNNAgent(agent_input_dim(SPEC.obs_dim, SPEC.n_actions, SPEC.n_agents), SPEC.n_actions, 16)
+    return QLearner(agent, m.build_mixer(), m, cfg.learner)
+
+
+def loss_and_grads(learner: QLearner, batch: Episodes) -> tuple[float, list[torch.Tensor]]:
+    learner = copy.deepcopy(learner)
+    metrics = learner.update(batch, episode=1)
+    return metrics["td_loss"], [p.detach().clone() for p in learner.params]
+
+
+@pytest.mark.parametrize("method", ["vdn", "qmix", "qplex"])
+def test_padded_steps_change_nothing(method):
+    learner = make_learner(method)
+    batch = make_batch()
+    loss, params = loss_and_grads(learner, batch)
+    noisy = copy.deepcopy(batch)
+    # Episode 1 has length 1: transitions t >= 1 and observation slots t >= 2 are padding.
+    noisy.reward[1, 1:] = 1e3
+    noisy.actions[1, 1:] = 2
+    noisy.obs[1, 2:] = 55.0
+    noisy.state[1, 2:] = -9.0
+    noisy.avail[1, 2:] = True
+    loss2, params2 = loss_and_grads(learner, noisy)
+    assert loss2 == pytest.approx(loss, rel=1e-6)
+    for p, p2 in zip(params, params2, strict=True):
+        torch.testing.assert_close(p, p2)
+
+
+def test_a_real_step_does_change_the_loss():
+    learner = make_learner("qmix")
+    batch = make_batch()
+    loss, _ = loss_and_grads(learner, batch)
+    changed = copy.deepcopy(batch)
+    changed.reward[1, 0] += 1.0
+    assert loss_and_grads(learner, changed)[0] != pytest.approx(loss)
+
+
+def test_learner_targets_match_a_manual_computation():
+    learner = make_learner("vdn")
+    with torch.no_grad():
+        for p in learner.target_agent.parameters():
+            p.add_(0.3)
+    batch = make_batch(lengths=(3, 2), terminal=(True, False))
+    last = torch.cat([torch.full_like(batch.actions[:, :1], -1), batch.actions], dim=1)
+    from trama_cli.nets.agent import build_agent_inputs
+
+    x = build_agent_inputs(batch.obs, last, SPEC.n_actions)
+    h0 = torch.zeros(2, SPEC.n_agents, 16)
+    with torch.no_grad():
+        q, _ = learner.agent.unroll(x, h0)
+        qt, _ = learner.target_agent.unroll(x, h0)
+    y = torch.zeros(2, 3)
+    for b in range(2):
+        for t in range(int(batch.lengths[b])):
+            nxt = 0.0
+            if not batch.terminated[b, t]:
+                for a in range(SPEC.n_agents):
+                    avail = batch.avail[b, t + 1, a]
+                    best = int(q[b, t + 1, a].masked_fill(~avail, -1e9).argmax())
+                    nxt += float(qt[b, t + 1, a, best])
+            y[b, t] = batch.reward[b, t] + 0.99 * nxt
+    expected_mean = float(y[batch.filled].mean())
+    metrics = learner.update(batch, episode=1)
+    assert metrics["target_mean"] == pytest.approx(expected_mean, rel=1e-5)
+
+
+def test_update_moves_online_nets_only_and_leaves_the_batch_untouched():
+    learner = make_learner("qplex")
+    batch = make_batch()
+    before_batch = copy.deepcopy(batch)
+    target_before = [p.clone() for p in learner.target_agent.parameters()] + [p.clone() for p in learner.target_mixer.parameters()]
+    online_before = [p.clone() for p in learner.params]
+    learner.update(batch, episode=1)
+    targets_after = list(learner.target_agent.parameters()) + list(learner.target_mixer.parameters())
+    for p0, p1 in zip(target_before, targets_after, strict=True):
+        torch.testing.assert_close(p0, p1)
+    moved = [not torch.equal(p0, p1) for p0, p1 in zip(online_before, learner.params, strict=True)]
+    assert all(moved)
+    for name in ("obs", "state", "avail", "actions", "reward", "terminated", "filled"):
+        assert torch.equal(getattr(batch, name), getattr(before_batch, name)), name
+
+
+def test_targets_are_copied_every_interval_episodes():
+    learner = make_learner("qmix")  # tiny config: interval 20 episodes
+    batch = make_batch()
+    learner.update(batch, episode=5)
+    assert not all(torch.equal(a, b) for a, b in zip(learner.agent.parameters(), learner.target_agent.parameters(), strict=True))
+    learner.update(batch, episode=20)
+    for a, b in zip(learner.agent.state_dict().values(), learner.target_agent.state_dict().values(), strict=True):
+        torch.testing.assert_close(a, b)
+    assert learner.last_target_update_episode == 20
+
+
+def test_state_dict_round_trips_to_equal_values():
+    learner = make_learner("qplex")
+    learner.update(make_batch(), episode=1)
+    other = make_learner("qplex", seed=9)
+    other.load_state_dict(learner.state_dict())
+    for (k, a), b in zip(learner.state_dict()["agent"].items(), other.state_dict()["agent"].values(), strict=True):
+        torch.testing.assert_close(a, b, msg=k)
+    m1, m2 = learner.update(make_batch(1), episode=2), other.update(make_batch(1), episode=2)
+    assert m1["td_loss"] == pytest.approx(m2["td_loss"], rel=1e-6)

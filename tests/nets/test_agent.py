@@ -1,0 +1,71 @@
+"""The recurrent agent and epsilon-greedy selection."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from trama_cli.nets.agent import RNNAgent, build_agent_inputs, epsilon_at, epsilon_greedy, greedy_actions
+
+
+@pytest.mark.parametrize("n_agents", [1, 3])
+def test_unroll_equals_stepping_with_carried_hidden_state(n_agents):
+    torch.manual_seed(0)
+    agent = RNNAgent(input_dim=6, n_actions=4, hidden_dim=8)
+    x = torch.randn(2, 5, n_agents, 6)
+    h0 = torch.randn(2, n_agents, 8)
+    q_seq, h_seq = agent.unroll(x, h0)
+    h = h0
+    for t in range(5):
+        q_t, h = agent.step(x[:, t], h)
+        torch.testing.assert_close(q_t, q_seq[:, t])
+    torch.testing.assert_close(h, h_seq)
+    assert q_seq.shape == (2, 5, n_agents, 4)
+
+
+def test_agents_differ_only_through_their_inputs():
+    torch.manual_seed(0)
+    agent = RNNAgent(input_dim=6, n_actions=4, hidden_dim=8)
+    x = torch.randn(1, 3, 1, 6).expand(1, 3, 2, 6)  # two agents, identical inputs
+    q, _ = agent.unroll(x, torch.zeros(1, 2, 8))
+    torch.testing.assert_close(q[:, :, 0], q[:, :, 1])
+
+
+def test_agent_inputs_layout():
+    obs = torch.arange(2 * 3 * 2, dtype=torch.float).view(2, 3, 2)  # [B=2, A=3, F=2]
+    last = torch.tensor([[-1, 0, 2], [1, 1, 1]])
+    extra = torch.full((2, 3, 1), 7.0)
+    x = build_agent_inputs(obs, last, n_actions=3, extra=extra)
+    assert x.shape == (2, 3, 2 + 3 + 3 + 1)
+    torch.testing.assert_close(x[0, 0, 2:5], torch.zeros(3))  # no previous action -> zero one-hot
+    torch.testing.assert_close(x[0, 2, 2:5], torch.tensor([0.0, 0.0, 1.0]))
+    torch.testing.assert_close(x[1, 1, 5:8], torch.tensor([0.0, 1.0, 0.0]))  # agent id
+    assert float(x[1, 2, 8]) == 7.0
+
+
+def test_epsilon_schedule_is_linear_then_flat():
+    assert epsilon_at(0, 1.0, 0.05, 50_000) == 1.0
+    assert epsilon_at(25_000, 1.0, 0.05, 50_000) == pytest.approx(0.525)
+    assert epsilon_at(50_000, 1.0, 0.05, 50_000) == pytest.approx(0.05)
+    assert epsilon_at(10**7, 1.0, 0.05, 50_000) == pytest.approx(0.05)
+
+
+def test_epsilon_greedy_never_picks_unavailable_actions():
+    g = torch.Generator().manual_seed(0)
+    q = torch.randn(64, 3, 5)
+    avail = torch.rand(64, 3, 5, generator=g) > 0.5
+    avail[..., 2] = True
+    for eps in (0.0, 0.5, 1.0):
+        a = epsilon_greedy(q, avail, eps, g)
+        assert avail.gather(-1, a.unsqueeze(-1)).all()
+
+
+def test_epsilon_zero_is_greedy_and_one_is_uniform():
+    g = torch.Generator().manual_seed(0)
+    q = torch.tensor([[[0.0, 5.0, 1.0, 9.0]]]).expand(4000, 1, 4)
+    avail = torch.tensor([True, True, True, False]).expand(4000, 1, 4)
+    assert (epsilon_greedy(q, avail, 0.0, g) == 1).all()
+    assert (greedy_actions(q, avail) == 1).all()
+    counts = torch.bincount(epsilon_greedy(q, avail, 1.0, g).flatten(), minlength=4).float() / 4000
+    assert counts[3] == 0
+    torch.testing.assert_close(counts[:3], torch.full((3,), 1 / 3), atol=0.04, rtol=0)

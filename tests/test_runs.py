@@ -1,0 +1,94 @@
+"""Run folders: ids, creation rules, atomic checkpoints, metrics truncation, config round trip."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from trama_cli.config import Config, apply_overrides, load_config_yaml
+from trama_cli.errors import UserError
+from trama_cli.runs import MetricsWriter, RunFolder, default_run_id, load_checkpoint_file, read_metrics, run_dir_for
+
+
+def test_run_ids_are_deterministic_from_label_and_seed(tmp_path):
+    assert default_run_id(Config(method="qmix", seed=1)) == "qmix_seed1"
+    assert default_run_id(Config(method="qplex", seed=0, label="trama+no-init")) == "trama+no-init_seed0"
+    assert default_run_id(Config(method="vdn", label="a b/c")) == "a-b-c_seed0"
+    path = run_dir_for(tmp_path, Config(task="surcomb4", method="qmix", seed=2))
+    assert path == tmp_path / "surcomb4" / "qmix" / "qmix_seed2"
+    assert run_dir_for(tmp_path, Config(), name="mine").name == "mine"
+    with pytest.raises(UserError, match="plain folder name"):
+        run_dir_for(tmp_path, Config(), name="../x")
+
+
+def test_create_writes_config_that_loads_back_equal_and_refuses_existing(tmp_path):
+    cfg = apply_overrides(Config(seed=4), ["learner.lr=1e-4", "explore.epsilon_anneal_steps=123", "label=x"])
+    run = RunFolder.create(tmp_path / "r", cfg, command=["trama", "train"])
+    assert load_config_yaml(run.config_path.read_text()) == cfg
+    info = run.read_run_json()
+    assert info["command"] == ["trama", "train"] and "versions" in info and info["t_env"] == 0
+    assert run.metrics_path.read_text() == "t_env,episode,wall_s,key,value\n"
+    with pytest.raises(UserError, match="already exists; pass --resume"):
+        RunFolder.create(tmp_path / "r", cfg)
+
+
+def test_checkpoints_resolve_by_name_and_prune(tmp_path):
+    run = RunFolder.create(tmp_path / "r", Config())
+    for step in (10, 20, 30):
+        run.save_checkpoint(step, {"step": step}, {"buf": torch.zeros(2)}, keep_last=2)
+    assert run.checkpoint_steps() == [20, 30]
+    assert run.resolve_checkpoint("latest").name == "30"
+    assert run.resolve_checkpoint("20").name == "20"
+    assert not (run.resolve_checkpoint("20") / "buffer.pt").exists()
+    with pytest.raises(UserError, match="no best checkpoint"):
+        run.resolve_checkpoint("best")
+    run.save_best({"step": 5})
+    run.save_best({"step": 6})
+    assert load_checkpoint_file(run.resolve_checkpoint("best") / "state.pt") == {"step": 6}
+    with pytest.raises(UserError, match="available: latest, best, 20, 30"):
+        run.resolve_checkpoint("10")
+
+
+def test_corrupt_checkpoint_is_a_user_error(tmp_path):
+    run = RunFolder.create(tmp_path / "r", Config())
+    path = run.save_checkpoint(10, {"a": 1}, None, keep_last=3)
+    (path / "state.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(UserError, match="corrupt or unreadable"):
+        load_checkpoint_file(path / "state.pt")
+
+
+def test_metrics_writer_appends_and_truncates_to_a_checkpointed_row_count(tmp_path):
+    run = RunFolder.create(tmp_path / "r", Config())
+    w = MetricsWriter(run.metrics_path)
+    w.write(0, 0, 0.5, {"test/return_mean": 1.5, "test/return_std": 0.25})
+    w.write(10, 2, 1.0, {"train/epsilon": 0.9})
+    assert w.rows == 3
+    w.close()
+    with open(run.metrics_path, "a") as f:
+        f.write("10,2,1.0,train/td_lo")  # a row cut by a crash
+    w2 = MetricsWriter(run.metrics_path, keep_rows=2)
+    assert w2.rows == 2
+    w2.write(20, 3, 2.0, {"train/epsilon": 0.8})
+    w2.close()
+    rows = read_metrics(run.metrics_path)
+    assert [(r["t_env"], r["key"], r["value"]) for r in rows] == [
+        ("0", "test/return_mean", "1.5"),
+        ("0", "test/return_std", "0.25"),
+        ("20", "train/epsilon", "0.8"),
+    ]
+
+
+def test_config_overrides_are_type_checked():
+    cfg = apply_overrides(Config(), ["learner.lr=1e-4", "t_max=5e4", "explore.epsilon_anneal_steps=null"])
+    assert cfg.learner.lr == 1e-4 and cfg.t_max == 50_000 and cfg.explore.epsilon_anneal_steps is None
+    for bad, message in [
+        ("learner.nope=1", "unknown config key 'learner.nope'"),
+        ("nosection.x=1", "unknown config key 'nosection.x'"),
+        ("learner.lr=fast", "learner.lr expects float"),
+        ("seed=1.5", "seed expects int"),
+        ("learner.double_q=3", "learner.double_q expects bool"),
+        ("learner=3", "is a section"),
+        ("seed", "must look like section.key=value"),
+    ]:
+        with pytest.raises(UserError, match=message):
+            apply_overrides(cfg, [bad])

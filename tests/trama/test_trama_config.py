@@ -1,0 +1,124 @@
+"""TramaConfig: paper defaults, validation with one clear message, ablations, per-task n_cl, schedules."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+
+from trama_cli.errors import UserError
+from trama_cli.trama.config import ABLATIONS, PAPER_N_CL, TramaConfig, trama_field_names
+
+
+def test_defaults_are_the_papers() -> None:
+    cfg = TramaConfig()
+    # Paper: n_c 256, d 4, lambda_vq 0.25, lambda_commit 0.125, lambda_cvr 0.125, n_freq^vq 10, n_psi 500,
+    # Eq. 6 sum embedding, J(t,k), f_g trained, k-means++ with 10 restarts then centroid initialisation.
+    assert (cfg.n_codes, cfg.latent_dim, cfg.vq_coef, cfg.commit_coef, cfg.coverage_coef) == (
+        256,
+        4,
+        0.25,
+        0.125,
+        0.125,
+    )
+    assert (cfg.vqvae_update_interval_episodes, cfg.cluster_interval_episodes, cfg.kmeans_n_init_first) == (
+        10,
+        500,
+        10,
+    )
+    assert (cfg.embedding, cfg.coverage_index, cfg.class_repr, cfg.class_repr_frozen) == (
+        "sum",
+        "jtk",
+        "mlp",
+        False,
+    )
+    assert cfg.centroid_carry_over and cfg.mixer == "qplex" and cfg.vqvae_every_update_until_t_env is None
+    assert cfg.ablation_names() == ()
+
+
+def test_every_field_has_a_docstring() -> None:
+    import inspect
+
+    source = inspect.getsource(TramaConfig)
+    for name in trama_field_names():
+        after = source.split(f"    {name}:", 1)[1]
+        assert after.split("\n", 2)[1].strip().startswith('"""'), name
+
+
+@pytest.mark.parametrize(
+    ("changes", "message"),
+    [
+        ({"embedding": "avg"}, "trama.embedding must be one of sum, mean"),
+        ({"mixer": "vdn"}, "trama.mixer must be one of qplex, qmix"),
+        ({"n_cl": 1}, "trama.n_cl must be >= 2"),
+        ({"n_cl_min": 5, "n_cl_max": 3}, "n_cl_min"),
+        ({"cluster_min_samples": 6000}, "cluster_min_samples"),
+        ({"classifier_epochs": 0}, "classifier_epochs"),
+    ],
+)
+def test_bad_values_raise_one_clear_user_error(changes: dict, message: str) -> None:
+    with pytest.raises(UserError, match=message):
+        TramaConfig(**changes)
+
+
+def test_ablations_combine_and_name_themselves() -> None:
+    cfg = TramaConfig().with_ablations(["no-init", "one-hot"])
+    assert not cfg.centroid_carry_over and cfg.class_repr == "one_hot" and cfg.coverage_index == "jtk"
+    assert cfg.ablation_names() == ("no-init", "one-hot")
+    every = TramaConfig().with_ablations(list(ABLATIONS))
+    assert every.ablation_names() == ("no-init", "jt", "one-hot")
+    with pytest.raises(UserError, match="unknown ablation 'one_hot'; valid: no-init, jt, one-hot"):
+        TramaConfig().with_ablations(["one_hot"])
+
+
+def test_per_task_n_cl_from_the_paper_table() -> None:
+    cfg = TramaConfig()
+    expected = {
+        "surcomb3": 4,
+        "resurcomb3": 6,
+        "surcomb4": 4,
+        "resurcomb4": 8,
+        "p5_vs_5": 8,
+        "MMM2": 3,
+        "6h_vs_8z": 4,
+    }
+    assert {t: cfg.resolved_n_cl(t) for t in expected} == expected
+    assert TramaConfig(n_cl=5).resolved_n_cl("surcomb3") == 5
+    with pytest.raises(UserError, match="--n-cl"):
+        cfg.resolved_n_cl("nosuchtask")
+    assert set(PAPER_N_CL.values()) <= {3, 4, 6, 8}
+
+
+def test_vqvae_schedule_paper_and_code_option() -> None:
+    paper = TramaConfig()
+    assert not paper.vqvae_step_due(episodes_since_step=9, t_env=100)
+    assert paper.vqvae_step_due(episodes_since_step=10, t_env=10**6)
+    code = dataclasses.replace(paper, vqvae_every_update_until_t_env=50_000)
+    assert code.vqvae_step_due(episodes_since_step=0, t_env=50_000)
+    assert not code.vqvae_step_due(episodes_since_step=3, t_env=50_001)
+
+
+def test_clustering_schedule() -> None:
+    cfg = TramaConfig()
+    kw = {"episodes_since_clustering": 0, "t_env": 100_000, "n_sequences": 1000, "ever_clustered": False}
+    assert cfg.clustering_due(**kw)  # first time: as soon as allowed
+    assert not cfg.clustering_due(**(kw | {"t_env": 99_999}))
+    assert not cfg.clustering_due(**(kw | {"n_sequences": 999}))
+    assert not cfg.clustering_due(**(kw | {"ever_clustered": True, "episodes_since_clustering": 499}))
+    assert cfg.clustering_due(**(kw | {"ever_clustered": True, "episodes_since_clustering": 500}))
+
+
+def test_adaptive_start_must_lie_in_bounds_and_epsilon_table() -> None:
+    from trama_cli.trama.config import paper_epsilon_anneal_steps
+
+    with pytest.raises(UserError, match=r"\[n_cl_min, n_cl_max\] = \[2, 6\]"):
+        TramaConfig(adaptive_n_cl=True, n_cl=8, n_cl_max=6)
+    assert TramaConfig(n_cl=8, n_cl_max=6).n_cl == 8  # bounds only matter when adaptive
+    assert (
+        paper_epsilon_anneal_steps("6H_vs_8z") == 200_000 and paper_epsilon_anneal_steps("surcomb3") == 50_000
+    )
+
+
+def test_config_round_trips_through_a_plain_dict() -> None:
+    cfg = TramaConfig(n_cl=6, embedding="mean", classifier_batch_size=32).with_ablations(["jt"])
+    assert TramaConfig(**dataclasses.asdict(cfg)) == cfg

@@ -1,0 +1,117 @@
+"""Greedy evaluation of a saved run: per-episode rows with schema.EVAL_COLUMNS (+ method columns).
+
+`evaluate_run` also works on another task with the same shapes (the OOD tasks are all protoss 5v5, like
+surcomb4); a task whose obs/state/action sizes differ is a UserError naming the mismatch.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import torch
+
+from trama_cli import schema
+from trama_cli.learn.loop import (
+    EnvFactory,
+    build_agent_and_method,
+    check_compatible,
+    default_env_factory,
+    derive_seed,
+    load_model_state,
+)
+from trama_cli.learn.methods import EnvSpec
+from trama_cli.learn.runner import run_episodes
+from trama_cli.runs import RunFolder, atomic_write_text, load_checkpoint_file
+
+MAX_ENVS_PER_ROUND = 64
+
+
+def evaluate_run(
+    run_dir: Path,
+    task: str | None = None,
+    episodes: int = 32,
+    seed: int = 0,
+    checkpoint: str = "latest",
+    env_factory: EnvFactory | None = None,
+) -> pd.DataFrame:
+    """`episodes` greedy episodes of the run's policy on `task` (None = the run's own task).
+
+    Returns one row per episode: schema.EVAL_COLUMNS, then schema.TRAMA_EVAL_COLUMNS (NaN unless the
+    method fills them) and any other method columns. Same arguments, same machine: same rows.
+    """
+    from trama_cli.errors import UserError
+
+    if episodes < 1:
+        raise UserError(f"--episodes must be >= 1 (got {episodes})")
+    run = RunFolder.open(Path(run_dir))
+    cfg = run.load_config()
+    task_name = task or cfg.task
+    factory = env_factory or default_env_factory(cfg.env.backend)
+    path = run.resolve_checkpoint(checkpoint)
+    state = load_checkpoint_file(path / "state.pt")
+
+    n_envs = min(episodes, MAX_ENVS_PER_ROUND)
+    env = factory(task_name, n_envs, derive_seed(seed, "eval"))
+    spec = EnvSpec.from_env_info(env.env_info)
+    check_compatible(state, cfg.method, spec, str(path))
+    agent, method, learner = build_agent_and_method(cfg, spec)
+    load_model_state(learner, method, state, str(path))
+    agent.eval()
+
+    generator = torch.Generator().manual_seed(derive_seed(seed, "explore"))
+    columns: dict[str, list] = {c: [] for c in schema.EVAL_COLUMNS}
+    extra: dict[str, list] = {c: [] for c in schema.TRAMA_EVAL_COLUMNS}
+    labels = list(env.task_labels)
+    done = 0
+    for _ in range(math.ceil(episodes / n_envs)):
+        batch, stats = run_episodes(
+            env, agent, method, epsilon=0.0, test=True, generator=generator,
+            timeout_is_terminal=cfg.learner.timeout_is_terminal,
+        )
+        take = min(n_envs, episodes - done)
+        ids = stats.task_ids[:take].tolist()
+        columns["task"] += [task_name] * take
+        columns["task_id"] += ids
+        columns["task_label"] += [labels[i] if 0 <= i < len(labels) else str(i) for i in ids]
+        columns["seed"] += [seed] * take
+        columns["episode"] += list(range(done, done + take))
+        columns["return"] += stats.returns[:take].double().tolist()
+        columns["won"] += stats.won[:take].long().tolist()
+        columns["length"] += stats.lengths[:take].tolist()
+        columns["dead_allies"] += stats.dead_allies[:take].tolist()
+        columns["dead_enemies"] += stats.dead_enemies[:take].tolist()
+        method_cols = method.eval_columns(batch)
+        for name in set(extra) | set(method_cols):
+            values = method_cols.get(name)
+            extra.setdefault(name, [math.nan] * done)
+            extra[name] += values[:take].tolist() if values is not None else [math.nan] * take
+        done += take
+    return pd.DataFrame({**columns, **extra})
+
+
+def eval_file_name(checkpoint: str, task: str, seed: int) -> str:
+    return f"{checkpoint}_{task}_seed{seed}.csv"
+
+
+def write_eval(run_dir: Path, frame: pd.DataFrame, checkpoint: str, task: str, seed: int) -> Path:
+    """Write the rows under RUN_DIR/eval/ atomically; returns the file."""
+    run = RunFolder.open(Path(run_dir))
+    run.eval_dir.mkdir(exist_ok=True)
+    out = run.eval_dir / eval_file_name(checkpoint, task, seed)
+    atomic_write_text(out, frame.to_csv(index=False))
+    return out
+
+
+def summary(frame: pd.DataFrame) -> dict[str, float]:
+    """Mean and (population) std of return and win rate over the episodes."""
+    returns = frame["return"].to_numpy(dtype=float)
+    won = frame["won"].to_numpy(dtype=float)
+    return {
+        "return_mean": float(np.mean(returns)),
+        "return_std": float(np.std(returns)),
+        "won_mean": float(np.mean(won)),
+        "won_std": float(np.std(won)),
+    }

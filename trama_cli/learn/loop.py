@@ -1,0 +1,355 @@
+"""The training loop, top to bottom: test (on schedule) -> collect B episodes -> store -> method hook ->
+B learner updates -> log -> checkpoint. It is the only place that knows the schedule.
+
+Everything random derives from `cfg.seed` through named streams (`derive_seed`), so the same seed on the
+same machine gives the same metrics (apart from the wall-clock column and throughput rows), and a run
+resumed from a checkpoint continues exactly as if it had not stopped: networks, targets, optimiser,
+counters, buffer, every generator and the env RNG (when the env offers `get_rng_state`) are restored.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+import torch
+
+from trama_cli import schema
+from trama_cli.config import Config
+from trama_cli.envs.api import BatchedEnv
+from trama_cli.errors import UserError
+from trama_cli.learn.buffer import ReplayBuffer
+from trama_cli.learn.learner import QLearner
+from trama_cli.learn.methods import EnvSpec, Method, build_method
+from trama_cli.learn.runner import EpisodeStats, run_episodes
+from trama_cli.nets.agent import RNNAgent, agent_input_dim, epsilon_at
+from trama_cli.runs import MetricsWriter, RunFolder, load_checkpoint_file
+
+EnvFactory = Callable[[str, int, int], BatchedEnv]
+"""(task name, n_envs, seed) -> a batched env."""
+
+CHECKPOINT_FORMAT = 1
+STREAMS = {"init": 0, "env": 1, "test_env": 2, "explore": 3, "sample": 4, "method": 5, "eval": 6}
+
+
+def default_env_factory(backend: str = "sim") -> EnvFactory:
+    """Envs from the task registry on `backend` (the CLI's factory; tests pass their own)."""
+
+    def make(task: str, n_envs: int, seed: int) -> BatchedEnv:
+        from trama_cli.envs import make_env
+        from trama_cli.tasks import get_task
+
+        return make_env(get_task(task), n_envs, seed, backend=backend)
+
+    return make
+
+
+def derive_seed(seed: int, stream: str) -> int:
+    """An independent 63-bit seed for a named random stream of the run."""
+    state = np.random.SeedSequence(entropy=seed, spawn_key=(STREAMS[stream],)).generate_state(2, dtype=np.uint32)
+    return int(state[0]) << 31 ^ int(state[1])
+
+
+@runtime_checkable
+class SupportsRngState(Protocol):
+    """Optional env capability: an env that exposes its generator can be resumed exactly."""
+
+    def get_rng_state(self) -> torch.Tensor: ...
+
+    def set_rng_state(self, state: torch.Tensor) -> None: ...
+
+
+@dataclass
+class Counters:
+    t_env: int = 0
+    episode: int = 0
+    last_test_t: int = -1
+    """t_env of the last test run; -1 = none yet (so one runs at t_env = 0)."""
+    last_log_t: int = 0
+    last_ckpt_t: int = 0
+    best_test_return: float = -math.inf
+    wall_s: float = 0.0
+    metrics_rows: int = 0
+
+
+@dataclass
+class Accumulator:
+    """Training-side values since the last train/... row."""
+
+    returns: list[float] = field(default_factory=list)
+    won: list[float] = field(default_factory=list)
+    learner: dict[str, float] = field(default_factory=dict)
+    """Sums of per-update values by full metric key (train/td_loss, vqvae/..., ...)."""
+    updates: int = 0
+    t_env_at_last_log: int = 0
+    wall_at_last_log: float = 0.0
+
+
+@dataclass
+class Components:
+    """Everything a run is built from; `build` makes it from the config and an env factory."""
+
+    cfg: Config
+    spec: EnvSpec
+    env: BatchedEnv
+    test_env: BatchedEnv
+    agent: RNNAgent
+    method: Method
+    learner: QLearner
+    buffer: ReplayBuffer
+    explore_gen: torch.Generator
+    sample_gen: torch.Generator
+
+
+def build_agent_and_method(cfg: Config, spec: EnvSpec) -> tuple[RNNAgent, Method, QLearner]:
+    """Networks in a fixed order from the "init" stream, so the same seed gives the same weights."""
+    torch.manual_seed(derive_seed(cfg.seed, "init"))
+    method = build_method(cfg, spec, torch.Generator().manual_seed(derive_seed(cfg.seed, "method")))
+    agent = RNNAgent(agent_input_dim(spec.obs_dim, spec.n_actions, spec.n_agents, method.extra_dim), spec.n_actions, cfg.agent.hidden_dim)
+    learner = QLearner(agent, method.build_mixer(), method, cfg.learner)
+    return agent, method, learner
+
+
+def build(cfg: Config, env_factory: EnvFactory) -> Components:
+    env = env_factory(cfg.task, cfg.batch_envs, derive_seed(cfg.seed, "env"))
+    test_env = env_factory(cfg.task, cfg.test.episodes, derive_seed(cfg.seed, "test_env"))
+    spec = EnvSpec.from_env_info(env.env_info)
+    agent, method, learner = build_agent_and_method(cfg, spec)
+    dtype = torch.float16 if cfg.buffer.obs_dtype == "float16" else torch.float32
+    buffer = ReplayBuffer(
+        cfg.buffer.capacity_episodes, spec.episode_limit, spec.n_agents, spec.obs_dim, spec.state_dim,
+        spec.n_actions, obs_dtype=dtype, extra_fields=method.buffer_fields(),
+    )
+    return Components(
+        cfg, spec, env, test_env, agent, method, learner, buffer,
+        explore_gen=torch.Generator().manual_seed(derive_seed(cfg.seed, "explore")),
+        sample_gen=torch.Generator().manual_seed(derive_seed(cfg.seed, "sample")),
+    )
+
+
+def anneal_steps(cfg: Config) -> int:
+    if cfg.explore.epsilon_anneal_steps is None:
+        raise UserError("explore.epsilon_anneal_steps is unresolved; set --set explore.epsilon_anneal_steps=50000")
+    return cfg.explore.epsilon_anneal_steps
+
+
+# --- test runs ---------------------------------------------------------------------------------------------
+
+
+def episode_metrics(stats: EpisodeStats, task_labels: list[str]) -> dict[str, float]:
+    """test/... keys over a round of greedy episodes, plus the per-task variants."""
+    returns, won = stats.returns.double(), stats.won.double()
+    out = {
+        schema.TEST_RETURN_MEAN: float(returns.mean()),
+        schema.TEST_RETURN_STD: float(returns.std(unbiased=False)),
+        schema.TEST_WON_MEAN: float(won.mean()),
+        schema.TEST_EP_LENGTH_MEAN: float(stats.lengths.double().mean()),
+    }
+    for task_id in sorted(set(stats.task_ids.tolist())):
+        sel = stats.task_ids == task_id
+        label = task_labels[task_id] if 0 <= task_id < len(task_labels) else str(task_id)
+        out[schema.per_task_key(schema.TEST_RETURN_MEAN, label)] = float(returns[sel].mean())
+        out[schema.per_task_key(schema.TEST_RETURN_STD, label)] = float(returns[sel].std(unbiased=False))
+        out[schema.per_task_key(schema.TEST_WON_MEAN, label)] = float(won[sel].mean())
+    return out
+
+
+def run_test(c: Components) -> dict[str, float]:
+    episodes, stats = run_episodes(
+        c.test_env, c.agent, c.method, epsilon=0.0, test=True, generator=c.explore_gen,
+        timeout_is_terminal=c.cfg.learner.timeout_is_terminal,
+    )
+    metrics = episode_metrics(stats, list(c.test_env.task_labels))
+    metrics.update(c.method.test_metrics(episodes))
+    return metrics
+
+
+# --- checkpoints -------------------------------------------------------------------------------------------
+
+
+def _env_rng(env: BatchedEnv) -> torch.Tensor | None:
+    return env.get_rng_state() if isinstance(env, SupportsRngState) else None
+
+
+def checkpoint_state(c: Components, counters: Counters, acc: Accumulator) -> dict[str, Any]:
+    return {
+        "format": CHECKPOINT_FORMAT,
+        "method": c.cfg.method,
+        "spec": dataclasses.asdict(c.spec),
+        "counters": dataclasses.asdict(counters),
+        "accumulator": dataclasses.asdict(acc),
+        "learner": c.learner.state_dict(),
+        "method_state": c.method.state_dict(),
+        "rng": {
+            "explore": c.explore_gen.get_state(),
+            "sample": c.sample_gen.get_state(),
+            "env": _env_rng(c.env),
+            "test_env": _env_rng(c.test_env),
+        },
+    }
+
+
+def check_compatible(state: dict[str, Any], method: str, spec: EnvSpec, where: str) -> None:
+    if state.get("format") != CHECKPOINT_FORMAT or "learner" not in state:
+        raise UserError(f"{where} is not a trama checkpoint of format {CHECKPOINT_FORMAT}; pick another checkpoint")
+    if state.get("method") != method:
+        raise UserError(f"{where} was saved by method {state.get('method')!r}, the run says {method!r}; the run folder is inconsistent")
+    saved = state.get("spec", {})
+    for key in ("n_agents", "n_actions", "obs_dim", "state_dim"):
+        if saved.get(key) != getattr(spec, key):
+            raise UserError(
+                f"{where} was trained with {key}={saved.get(key)}, this task has {getattr(spec, key)}; "
+                "use a task with the same shapes"
+            )
+
+
+def load_model_state(c_learner: QLearner, method: Method, state: dict[str, Any], where: str) -> None:
+    try:
+        c_learner.load_state_dict(state["learner"])
+        method.load_state_dict(state["method_state"])
+    except (KeyError, RuntimeError, ValueError, TypeError) as err:
+        raise UserError(f"{where} does not fit this configuration ({type(err).__name__}); pick another checkpoint") from None
+
+
+def restore(c: Components, run: RunFolder) -> tuple[Counters, Accumulator]:
+    path = run.resolve_checkpoint("latest")
+    state = load_checkpoint_file(path / "state.pt")
+    check_compatible(state, c.cfg.method, c.spec, str(path))
+    load_model_state(c.learner, c.method, state, str(path))
+    buffer_file = path / "buffer.pt"
+    if buffer_file.is_file():
+        try:
+            c.buffer.load_state_dict(load_checkpoint_file(buffer_file))
+        except (KeyError, ValueError, RuntimeError) as err:
+            raise UserError(f"{buffer_file} does not fit this run ({err}); delete it to resume with an empty buffer") from None
+    rng = state["rng"]
+    c.explore_gen.set_state(rng["explore"])
+    c.sample_gen.set_state(rng["sample"])
+    for env, saved in ((c.env, rng["env"]), (c.test_env, rng["test_env"])):
+        if saved is not None and isinstance(env, SupportsRngState):
+            env.set_rng_state(saved)
+    return Counters(**state["counters"]), Accumulator(**state["accumulator"])
+
+
+# --- the loop ----------------------------------------------------------------------------------------------
+
+ProgressFn = Callable[[Counters, dict[str, float]], None]
+
+
+def train(
+    cfg: Config,
+    run: RunFolder,
+    env_factory: EnvFactory,
+    *,
+    resume: bool = False,
+    on_progress: ProgressFn | None = None,
+    should_stop: Callable[[Counters], bool] | None = None,
+) -> Counters:
+    """Train until cfg.t_max env steps (or `should_stop` says so after a round); returns the counters."""
+    c = build(cfg, env_factory)
+    counters, acc = restore(c, run) if resume else (Counters(), Accumulator())
+    metrics = MetricsWriter(run.metrics_path, keep_rows=counters.metrics_rows if resume else None)
+    session_start = time.monotonic()
+    wall0 = counters.wall_s
+    anneal = anneal_steps(cfg)
+    b = cfg.batch_envs
+    last_test: dict[str, float] = {}
+
+    def wall() -> float:
+        return wall0 + time.monotonic() - session_start
+
+    def log(values: dict[str, float]) -> None:
+        metrics.write(counters.t_env, counters.episode, wall(), values)
+        counters.metrics_rows = metrics.rows
+
+    def save(final: bool = False) -> None:
+        counters.wall_s = wall()
+        counters.last_ckpt_t = counters.t_env
+        state = checkpoint_state(c, counters, acc)
+        buffer_state = c.buffer.state_dict() if cfg.checkpoint.save_buffer else None
+        run.save_checkpoint(counters.t_env, state, buffer_state, cfg.checkpoint.keep_last)
+        run.write_run_json(t_env=counters.t_env, wall_s=counters.wall_s)
+
+    try:
+        while counters.t_env < cfg.t_max:
+            if counters.last_test_t < 0 or counters.t_env - counters.last_test_t >= cfg.test.interval_steps:
+                last_test = run_test(c)
+                counters.last_test_t = counters.t_env
+                log(last_test)
+                if last_test[schema.TEST_RETURN_MEAN] > counters.best_test_return:
+                    counters.best_test_return = last_test[schema.TEST_RETURN_MEAN]
+                    counters.wall_s = wall()
+                    run.save_best(checkpoint_state(c, counters, acc))
+
+            epsilon = epsilon_at(counters.t_env, cfg.explore.epsilon_start, cfg.explore.epsilon_finish, anneal)
+            episodes, stats = run_episodes(
+                c.env, c.agent, c.method, epsilon=epsilon, test=False, generator=c.explore_gen,
+                timeout_is_terminal=cfg.learner.timeout_is_terminal,
+            )
+            slots = c.buffer.insert(episodes)
+            counters.t_env += int(stats.lengths.sum())
+            acc.returns += stats.returns.tolist()
+            acc.won += stats.won.float().tolist()
+            stored_rows = c.method.on_episodes_stored(c.buffer, slots, counters.t_env, counters.episode + b)
+            if stored_rows:  # e.g. cluster/... after a clustering round, logged as they happen
+                log(stored_rows)
+
+            # One learner update per collected episode keeps the paper's update ratio at any B.
+            for _ in range(b):
+                counters.episode += 1
+                if len(c.buffer) < cfg.learner.batch_size_episodes:
+                    continue
+                batch = c.buffer.sample(cfg.learner.batch_size_episodes, c.sample_gen)
+                c.method.before_update(batch, counters.t_env, counters.episode)
+                values = {f"train/{k}": v for k, v in c.learner.update(batch, counters.episode).items()}
+                # Method rows carry their own namespace (vqvae/..., predictor/...).
+                values.update(c.method.after_update(batch, counters.t_env, counters.episode, c.buffer))
+                for k, v in values.items():
+                    acc.learner[k] = acc.learner.get(k, 0.0) + v
+                acc.updates += 1
+
+            if counters.t_env - counters.last_log_t >= cfg.log.interval_steps:
+                log(_train_rows(acc, epsilon, counters.t_env, wall()))
+                counters.last_log_t = counters.t_env
+                acc = Accumulator(t_env_at_last_log=counters.t_env, wall_at_last_log=wall())
+            if counters.t_env - counters.last_ckpt_t >= cfg.checkpoint.interval_steps:
+                save()
+            if on_progress is not None:
+                on_progress(counters, {"epsilon": epsilon, **last_test})
+            if should_stop is not None and should_stop(counters):
+                return counters
+
+        if counters.last_test_t != counters.t_env:
+            last_test = run_test(c)
+            counters.last_test_t = counters.t_env
+            log(last_test)
+            if last_test[schema.TEST_RETURN_MEAN] > counters.best_test_return:
+                counters.best_test_return = last_test[schema.TEST_RETURN_MEAN]
+                run.save_best(checkpoint_state(c, counters, acc))
+        if counters.last_ckpt_t != counters.t_env or not run.checkpoint_steps():
+            save(final=True)
+        if on_progress is not None:
+            on_progress(counters, last_test)
+        return counters
+    finally:
+        metrics.close()
+
+
+def _train_rows(acc: Accumulator, epsilon: float, t_env: int, wall_s: float) -> dict[str, float]:
+    rows: dict[str, float] = {}
+    if acc.returns:
+        rows[schema.TRAIN_RETURN_MEAN] = float(np.mean(acc.returns))
+        rows[schema.TRAIN_WON_MEAN] = float(np.mean(acc.won))
+    rows[schema.TRAIN_EPSILON] = float(epsilon)
+    if acc.updates:
+        for key, total in acc.learner.items():
+            rows[key] = total / acc.updates
+    elapsed = wall_s - acc.wall_at_last_log
+    if elapsed > 0:
+        rows[schema.CHARTS_SPS] = (t_env - acc.t_env_at_last_log) / elapsed
+    return rows
