@@ -3,7 +3,9 @@
 Every step computes obs, state and avail (training needs all three) and resets finished envs.
 Each batch size runs in a fresh subprocess so that its peak memory is its own: the peak-memory
 row is that process's maximum resident set size (resource.getrusage ru_maxrss), which includes
-the Python interpreter and torch itself (~0.3-0.4 GiB before any env exists).
+the Python interpreter and torch itself (~0.23 GiB before any env exists). env_steps_per_cpu_s
+divides by the process's CPU time instead of wall time (with --threads 1 the two agree on an idle
+machine; on a shared one the wall-clock number drops, the CPU one much less).
 
     .venv/bin/python benchmarks/env_throughput.py [--batches 1,8,64,512,4096] [--threads 2] [--seconds 5]
 
@@ -39,15 +41,17 @@ def measure(batch: int, threads: int, seconds: float, task: str, device: str) ->
 
         for _ in range(5):  # warm-up
             one_step()
-        steps, start = 0, time.perf_counter()
+        steps, start, cpu_start = 0, time.perf_counter(), time.process_time()
         while time.perf_counter() - start < seconds or steps < 10:
             one_step()
             steps += 1
         if device != "cpu":
             torch.cuda.synchronize()
         elapsed = time.perf_counter() - start
+        cpu = time.process_time() - cpu_start
     peak_kib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     return {"env_steps_per_s": steps * batch / elapsed, "ms_per_batched_step": 1000 * elapsed / steps,
+            "env_steps_per_cpu_s": steps * batch / cpu,
             "peak_rss_mib": peak_kib / 1024}
 
 
@@ -71,6 +75,8 @@ def main() -> None:
         case = f"B={b}"
         print(f"env_throughput,{case},env_steps_per_s,{out['env_steps_per_s']:.0f},1/s")
         print(f"env_throughput,{case},ms_per_batched_step,{out['ms_per_batched_step']:.2f},ms")
+        # CPU time of the process: on a shared machine this shows how much of the wall time was ours.
+        print(f"env_throughput,{case},env_steps_per_cpu_s,{out['env_steps_per_cpu_s']:.0f},1/s")
         print(f"env_throughput,{case},peak_rss,{out['peak_rss_mib']:.0f},MiB", flush=True)
 
 

@@ -7,7 +7,14 @@ import torch
 
 from trama_cli.config import Config, apply_overrides, load_config_yaml
 from trama_cli.errors import UserError
-from trama_cli.runs import MetricsWriter, RunFolder, default_run_id, load_checkpoint_file, read_metrics, run_dir_for
+from trama_cli.runs import (
+    MetricsWriter,
+    RunFolder,
+    default_run_id,
+    load_checkpoint_file,
+    read_metrics,
+    run_dir_for,
+)
 
 
 def test_run_ids_are_deterministic_from_label_and_seed(tmp_path):

@@ -128,3 +128,12 @@ def test_bad_input_is_one_line_exit_2_and_writes_nothing(runs, tmp_path, fake_ev
     assert fragment in res.output and res.output.strip().count("\n") == 0
     assert not out.exists() and not list(runs.rglob("eval"))
     assert fake_eval == []
+
+
+def test_table_ood_from_ood_eval_rows_reproduces_its_tables(runs, tmp_path, fake_eval):
+    assert invoke("ood-eval", runs, "--tasks", "id,ood1", "--episodes", 3, "--out", tmp_path / "a",
+                  "--reps", 200).exit_code == 0
+    res = invoke("table", "ood", runs, "--tasks", "id,ood1", "--out", tmp_path / "b", "--reps", 200)
+    assert res.exit_code == 0, res.output
+    for f in ("ood_return.csv", "ood_win_rate.csv", "ood_confidence.csv"):
+        pd.testing.assert_frame_equal(pd.read_csv(tmp_path / "a" / f), pd.read_csv(tmp_path / "b" / f))

@@ -133,3 +133,11 @@ def test_bad_input_one_line_exit_2(runs, tmp_path, args, fragment):
     assert res.exit_code == 2
     assert fragment in res.output and res.output.strip().count("\n") == 0
     assert not out.exists()
+
+
+def test_out_that_is_a_file_is_refused_and_left_alone(runs, tmp_path):
+    out = tmp_path / "taken"
+    out.write_text("keep me")
+    res = invoke("plot", "learning-curves", runs, "--out", out)
+    assert res.exit_code == 2 and "is a file" in res.output
+    assert out.read_text() == "keep me"

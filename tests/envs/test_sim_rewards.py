@@ -127,3 +127,22 @@ def test_finished_envs_are_frozen_and_not_validated():
     assert torch.equal(env.obs()[0], obs0)
     env.reset(torch.tensor([True, False]))
     assert env.s.steps.tolist() == [0, 2] and env.s.alive[0].all()
+
+
+def test_smac_v1_only_positive_takes_abs_where_smacv2_clips():
+    # An enemy medivac heals its marine: the enemy "loses" negative HP. SMAC v1 rewards |delta|.
+    units = [ally("marine", 2.0, 12.0), enemy("marine", 25.0, 16.0, health=20.0), enemy("medivac", 26.0, 16.0)]
+    v1 = SimEnv.from_units(get_task("MMM2"), units)
+    max_reward = 2 * 10 + 200 + 45 + 150
+    res = v1.step(act(v1, STOP))
+    assert v1.s.hp[0, 1].item() == pytest.approx(24.5)
+    assert res.reward.item() == pytest.approx(4.5 / (max_reward / 20))
+    clip = SimEnv.from_units(_with("MMM2", only_positive_rule="clip"), units)
+    assert clip.step(act(clip, STOP)).reward.item() == 0.0
+
+
+def test_medivac_state_feature_is_energy_over_200():
+    env = build("t5_vs_5", [ally("medivac", 10.0, 10.0, energy=100.0), ally("marine", 11.0, 10.0, cooldown=3.0),
+                            enemy("marine", 30.0, 30.0)])
+    st = env.state()[0]
+    assert st[1].item() == pytest.approx(100 / 200) and st[7 + 1].item() == pytest.approx(3 / 15)

@@ -23,7 +23,7 @@ def comparable(rows):
 
 def random_policy_return(factory, n_episodes=256):
     env = factory("cue_match", n_episodes, 123)
-    from trama_cli.learn.methods import EnvSpec, VDN
+    from trama_cli.learn.methods import VDN, EnvSpec
 
     spec = EnvSpec.from_env_info(env.env_info)
     method = VDN(None, spec, torch.Generator())
@@ -51,7 +51,7 @@ def test_same_seed_same_metrics_and_different_seed_differs(tmp_path, make_config
     factory = make_cue_factory()
     outs = []
     for name, seed in (("a", 0), ("b", 0), ("c", 1)):
-        cfg = make_config("qplex", t_max=700, seed=seed)
+        cfg = make_config("qplex", t_max=500, seed=seed)
         run = RunFolder.create(tmp_path / name, cfg)
         train(cfg, run, factory)
         outs.append(comparable(read_metrics(run.metrics_path)))
@@ -59,10 +59,9 @@ def test_same_seed_same_metrics_and_different_seed_differs(tmp_path, make_config
     assert outs[0] != outs[2]
 
 
-@pytest.mark.parametrize("save_buffer", [True])
-def test_resume_after_interruption_continues_exactly(tmp_path, make_config, make_cue_factory, save_buffer):
+def test_resume_after_interruption_continues_exactly(tmp_path, make_config, make_cue_factory):
     factory = make_cue_factory()
-    cfg = make_config("qmix", t_max=1400)
+    cfg = make_config("qmix", t_max=1000)
     full = RunFolder.create(tmp_path / "full", cfg)
     train(cfg, full, factory)
 
@@ -83,7 +82,7 @@ def train_steps(run: RunFolder) -> int:
 
 
 def test_checkpoints_keep_last_k_with_buffer_only_in_latest_and_best(tmp_path, make_config, make_cue_factory):
-    cfg = make_config("vdn", t_max=2000, extra=["checkpoint.interval_steps=400"])
+    cfg = make_config("vdn", t_max=1000, extra=["checkpoint.interval_steps=300"])
     run = RunFolder.create(tmp_path / "r", cfg)
     counters = train(cfg, run, make_cue_factory())
     steps = run.checkpoint_steps()

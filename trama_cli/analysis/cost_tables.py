@@ -78,9 +78,9 @@ def training_time_table(runs: Sequence[Run]) -> Table:
     table = Table(
         title="Training time per model (hours)",
         statistic=f"wall time from run.json, mean ± std across {n.min()}"
-                  f"{'' if n.min() == n.max() else f'-{n.max()}'} runs; * = fastest",
+                  f"{'' if n.min() == n.max() else f'-{n.max()}'} runs",
         rows=list(row_of.values()), columns=list(dict.fromkeys(df["label"])), best="min", row_header="task (t_env)",
-        digits=2,
+        digits=3,
     )
     for (task, label), sub in df.groupby(["task", "label"], sort=False):
         m, s = stats.mean_std(sub["hours"].to_numpy(float))

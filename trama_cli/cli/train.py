@@ -15,8 +15,8 @@ from trama_cli import schema
 from trama_cli.cli.common import App
 from trama_cli.config import Config, apply_overrides, validate
 from trama_cli.errors import UserError
-from trama_cli.learn.loop import Counters, EnvFactory, default_env_factory, train
-from trama_cli.learn.methods import METHODS, check_method
+from trama_cli.learn.loop import Counters, EnvFactory, build_agent_and_method, default_env_factory, train
+from trama_cli.learn.methods import METHODS, EnvSpec, check_method
 from trama_cli.runs import RunFolder, load_checkpoint_file, run_dir_for
 
 
@@ -43,6 +43,15 @@ def resolve_new_config(
     return cfg
 
 
+def preflight(cfg: Config) -> None:
+    """Build one env and the method's networks, so a bad backend or method x task fails before any write."""
+    env = default_env_factory(cfg.env.backend)(cfg.task, 1, 0)
+    try:
+        build_agent_and_method(cfg, EnvSpec.from_env_info(env.env_info))
+    except ValueError as err:
+        raise UserError(f"{cfg.method} cannot run on {cfg.task}: {err}") from None
+
+
 class ProgressReporter:
     """Rich progress bar on a terminal; plain periodic lines otherwise."""
 
@@ -52,6 +61,7 @@ class ProgressReporter:
         self.plain = not console.is_terminal
         self.every = plain_every_s
         self.last_print = 0.0
+        self.last_t = -1
         self.t0, self.start_t = time.monotonic(), start_t
         self.progress: Progress | None = None
         if not self.plain:
@@ -74,8 +84,10 @@ class ProgressReporter:
             test = f"test return {info[schema.TEST_RETURN_MEAN]:.3f}  win {info[schema.TEST_WON_MEAN]:.2f}"
         if self.progress is not None:
             self.progress.update(self.task_id, completed=min(counters.t_env, self.t_max), sps=sps, test=test)
-        elif time.monotonic() - self.last_print >= self.every or counters.t_env >= self.t_max:
-            self.last_print = time.monotonic()
+        elif counters.t_env != self.last_t and (
+            time.monotonic() - self.last_print >= self.every or counters.t_env >= self.t_max
+        ):
+            self.last_print, self.last_t = time.monotonic(), counters.t_env
             eta = (self.t_max - counters.t_env) / sps if sps > 0 else float("inf")
             self.console.print(
                 f"t_env {counters.t_env}/{self.t_max}  episodes {counters.episode}  {sps:.0f} steps/s  "
@@ -150,7 +162,7 @@ def register(app: App) -> None:
             path = run_dir_for(runs_dir, cfg, name)
             if path.exists():
                 raise UserError(f"run folder {path} already exists; pass --resume {path} to continue it, or --name NEW")
-            default_env_factory(cfg.env.backend)(cfg.task, 1, 0)  # a bad backend fails here, before any write
+            preflight(cfg)
             run = RunFolder.create(path, cfg, command=sys.argv)
             counters = run_training(run, cfg, resume=False, console=console)
         console.print(

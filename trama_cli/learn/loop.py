@@ -216,7 +216,7 @@ def load_model_state(c_learner: QLearner, method: Method, state: dict[str, Any],
         raise UserError(f"{where} does not fit this configuration ({type(err).__name__}); pick another checkpoint") from None
 
 
-def restore(c: Components, run: RunFolder) -> tuple[Counters, Accumulator]:
+def restore(c: Components, run: RunFolder, env_factory: EnvFactory) -> tuple[Counters, Accumulator]:
     path = run.resolve_checkpoint("latest")
     state = load_checkpoint_file(path / "state.pt")
     check_compatible(state, c.cfg.method, c.spec, str(path))
@@ -230,10 +230,18 @@ def restore(c: Components, run: RunFolder) -> tuple[Counters, Accumulator]:
     rng = state["rng"]
     c.explore_gen.set_state(rng["explore"])
     c.sample_gen.set_state(rng["sample"])
-    for env, saved in ((c.env, rng["env"]), (c.test_env, rng["test_env"])):
-        if saved is not None and isinstance(env, SupportsRngState):
-            env.set_rng_state(saved)
-    return Counters(**state["counters"]), Accumulator(**state["accumulator"])
+    counters = Counters(**state["counters"])
+    if rng["env"] is not None and isinstance(c.env, SupportsRngState):
+        c.env.set_rng_state(rng["env"])
+    else:
+        # The env cannot restore its generator: reseed it from the episode count, so a resumed run does
+        # not replay the episodes it started with (still deterministic, but not identical to no stop).
+        c.env = env_factory(c.cfg.task, c.cfg.batch_envs, derive_seed(c.cfg.seed, "env") + counters.episode)
+    if rng["test_env"] is not None and isinstance(c.test_env, SupportsRngState):
+        c.test_env.set_rng_state(rng["test_env"])
+    else:
+        c.test_env = env_factory(c.cfg.task, c.cfg.test.episodes, derive_seed(c.cfg.seed, "test_env") + counters.t_env)
+    return counters, Accumulator(**state["accumulator"])
 
 
 # --- the loop ----------------------------------------------------------------------------------------------
@@ -252,7 +260,7 @@ def train(
 ) -> Counters:
     """Train until cfg.t_max env steps (or `should_stop` says so after a round); returns the counters."""
     c = build(cfg, env_factory)
-    counters, acc = restore(c, run) if resume else (Counters(), Accumulator())
+    counters, acc = restore(c, run, env_factory) if resume else (Counters(), Accumulator())
     metrics = MetricsWriter(run.metrics_path, keep_rows=counters.metrics_rows if resume else None)
     session_start = time.monotonic()
     wall0 = counters.wall_s

@@ -180,9 +180,11 @@ class TramaConfig:
     predictor_loss_coef: float = 0.1
     """lambda_zeta: weight of the predictor's cross-entropy in the RL loss (released code)."""
 
-    predictor_loss_reduction: str = "episode_sum"
-    """"episode_sum": CE summed over valid (t, agent), averaged over episodes (paper Eq. 9); "mean": mean over
-    valid (episode, t, agent) entries (released code)."""
+    predictor_loss_reduction: str = "mean"
+    """"mean": mean over valid (episode, t, agent) entries (released code); "episode_sum": CE summed over valid
+    (t, agent), averaged over episodes (paper Eq. 9). "mean" is the default because the paper gives no value
+    for lambda_zeta: the weight 0.1 is the released code's and belongs to its mean reduction; pairing Eq. 9's
+    sum (about T x A times larger) with 0.1 would be neither the paper's nor the code's objective."""
 
     class_repr: str = "mlp"
     """Class representation g: "mlp" = f_g (one-hot -> 32 -> ReLU -> 32); "one_hot" = the one-hot itself

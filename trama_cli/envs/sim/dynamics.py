@@ -22,9 +22,17 @@ MAP_MAX = 32.0 - 1e-3
 
 
 def pairwise(pos: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """pos [B, U, 2] -> (diff [B, U, U, 2] = pos_j - pos_i, dist [B, U, U]). Used once per step."""
+    """pos [B, U, 2] -> (diff [B, U, U, 2] = pos_j - pos_i, dist [B, U, U])."""
     diff = pos[:, None, :, :] - pos[:, :, None, :]
     return diff, torch.hypot(diff[..., 0], diff[..., 1])
+
+
+def agent_offsets(pos: torch.Tensor, n_agents: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """From each agent to every unit: dx, dy, dist, each [B, A, U] (contiguous; used once per step)."""
+    x, y = pos[..., 0], pos[..., 1]
+    dx = x[:, None, :] - x[:, :n_agents, None]
+    dy = y[:, None, :] - y[:, :n_agents, None]
+    return dx, dy, (dx * dx + dy * dy).sqrt()
 
 
 def terrain_grid(terrain: str, device: torch.device) -> torch.Tensor | None:
@@ -55,41 +63,48 @@ def pathable(grid: torch.Tensor | None, pos: torch.Tensor) -> torch.Tensor:
 
 @dataclass
 class Pairs:
-    """Pair structure of a batch, rebuilt at reset: the P = U(U-1)/2 pairs i < j."""
+    """The P = U(U-1)/2 unit pairs i < j of a batch, pair-major ([P, ...]) so every op is contiguous."""
 
-    i: torch.Tensor  # [B, P] long (expanded, for gather: much faster than advanced indexing)
-    j: torch.Tensor  # [B, P] long
-    incidence: torch.Tensor  # [P, U]: +1 at j, -1 at i
-    nudge: torch.Tensor  # [P, 2] a 1e-5 offset per pair, so exactly coincident units still push apart
-    collide: torch.Tensor  # [B, P] bool: same collision class (ground, colossus, air)
-    rsum: torch.Tensor  # [B, P] r_i + r_j
+    i: torch.Tensor  # [P] long
+    j: torch.Tensor  # [P] long
+    incidence: torch.Tensor  # [P, U]: +1 at j, -1 at i, so incidence @ x gives x_j - x_i
+    incidence_t: torch.Tensor  # [U, P]
+    nudge: torch.Tensor  # [P, 2, 1] a 1e-5 offset per pair, so exactly coincident units still push apart
+    collide: torch.Tensor  # [P, B] 1.0 where the pair shares a collision class (ground, colossus, air)
+    rsum: torch.Tensor  # [P, B] r_i + r_j
 
     @staticmethod
-    def build(st: UnitTable) -> Pairs:
-        b, n = st.radius.shape
-        i, j = torch.triu_indices(n, n, 1, device=st.radius.device)
-        inc = torch.zeros(len(i), n, device=st.radius.device)
-        inc[torch.arange(len(i)), j] = 1.0
-        inc[torch.arange(len(i)), i] = -1.0
-        bi, bj = i.expand(b, -1), j.expand(b, -1)
-        cls = st.collision_class
-        angle = torch.arange(len(i), device=inc.device) * 2.399963  # golden angle: distinct directions
-        nudge = 1e-5 * torch.stack([angle.cos(), angle.sin()], -1)
-        return Pairs(bi, bj, inc, nudge, cls.gather(1, bi) == cls.gather(1, bj),
-                     st.radius.gather(1, bi) + st.radius.gather(1, bj))
+    def build(n: int, device: torch.device) -> Pairs:
+        i, j = torch.triu_indices(n, n, 1, device=device)
+        rows = torch.arange(len(i), device=device)
+        inc = torch.zeros(len(i), n, device=device)
+        inc[rows, j] = 1.0
+        inc[rows, i] = -1.0
+        angle = rows * 2.399963  # golden angle: distinct directions
+        nudge = 1e-5 * torch.stack([angle.cos(), angle.sin()], -1)[..., None]
+        empty = torch.zeros(len(i), 0, device=device)
+        return Pairs(i, j, inc, inc.t().contiguous(), nudge, empty, empty)
+
+    def set_units(self, st: UnitTable) -> None:
+        """Refresh the type-dependent part (after a reset changed unit types)."""
+        cls, rad = st.collision_class.t(), st.radius.t()  # [U, B]
+        self.collide = (cls[self.i] == cls[self.j]).float()
+        self.rsum = rad[self.i] + rad[self.j]
 
 
 @dataclass
 class Plan:
     """What one agent step's orders imply for every tick of that step. All [B, U] unless noted."""
 
-    targeting: torch.Tensor  # bool: order is TARGET
+    targeting: torch.Tensor  # 1.0 where the order is TARGET (float masks: bool ops are slow on CPU)
     is_move: torch.Tensor  # [B, U, 1] bool
+    is_move_f: torch.Tensor  # 1.0 where the order is MOVE
     tgt: torch.Tensor  # long
     tgt2: torch.Tensor  # [B, U, 2] long, tgt expanded for gathers of positions
     reach: torch.Tensor  # centre distance at which the weapon (heal) reaches the target
     stop_at: torch.Tensor  # distance to the goal at which the unit stops walking
-    can_fire: torch.Tensor  # bool: a weapon that can hit the target's plane
+    can_fire: torch.Tensor  # 1.0 for a TARGET order with a weapon that can hit the target's plane
+    speed: torch.Tensor  # distance covered per tick
     damage: torch.Tensor  # raw damage of one attack on the target (per hit x hits), 0 for splash units
     hits: torch.Tensor  # hits of one attack, 0 for splash units
     heal_ok: torch.Tensor  # bool: a medivac ordered onto a bio unit
@@ -98,7 +113,7 @@ class Plan:
     any_heal: bool
 
 
-def plan(s: SimState, st: UnitTable) -> Plan:
+def plan(s: SimState, st: UnitTable, dt: float) -> Plan:
     tgt = s.order_target
     targeting = s.order == TARGET
     reach = st.weapon_range + st.radius + st.radius.gather(1, tgt)
@@ -108,8 +123,9 @@ def plan(s: SimState, st: UnitTable) -> Plan:
     per_hit = st.damage + st.bonus_light * st.light.gather(1, tgt) + st.bonus_armored * st.armored.gather(1, tgt)
     heal_ok = targeting & st.healer & st.bio.gather(1, tgt)
     splash = can_fire & (st.splash > 0)
-    return Plan(targeting=targeting, is_move=is_move[..., None], tgt=tgt, tgt2=tgt[..., None].expand(-1, -1, 2),
-                reach=reach + REACH_TOLERANCE, stop_at=torch.where(is_move, 0.0, reach), can_fire=can_fire,
+    return Plan(targeting=targeting.float(), is_move=is_move[..., None], is_move_f=is_move.float(), tgt=tgt,
+                tgt2=tgt[..., None].expand(-1, -1, 2), reach=reach + REACH_TOLERANCE,
+                stop_at=torch.where(is_move, 0.0, reach), can_fire=can_fire.float(), speed=st.speed_per_loop * dt,
                 damage=per_hit * st.hits * direct, hits=st.hits * direct, heal_ok=heal_ok, splash=splash,
                 any_splash=bool(splash.any()), any_heal=bool(heal_ok.any()))
 
@@ -156,17 +172,19 @@ def apply_damage(s: SimState, st: UnitTable, raw: torch.Tensor, hits: torch.Tens
     s.since_damage = s.since_damage * (raw <= 0)
 
 
-def tick(s: SimState, st: UnitTable, p: Plan, pairs: Pairs, grid: torch.Tensor | None, dt: float, n_agents: int,
-         shields: bool) -> None:
+def tick(s: SimState, st: UnitTable, p: Plan, pairs: Pairs, grid: torch.Tensor | None, dt: float,
+         n_agents: int) -> None:
     """Advance every env by dt game loops, in place."""
-    active = p.targeting & s.alive.gather(1, p.tgt) & s.alive
+    alive_f = s.alive.float()
+    active = p.targeting * alive_f.gather(1, p.tgt) * alive_f  # a live unit ordered onto a live target
     goal = torch.where(p.is_move, s.order_point, s.pos.gather(1, p.tgt2))
     to_goal = goal - s.pos
     d_goal = torch.hypot(to_goal[..., 0], to_goal[..., 1])  # for a TARGET order: the distance to the target
-    fire = active & p.can_fire & (d_goal <= p.reach) & (s.cooldown <= 0)
-    if bool(fire.any()):
-        raw = torch.zeros_like(s.hp).scatter_add_(1, p.tgt, p.damage * fire)
-        hits = torch.zeros_like(s.hp).scatter_add_(1, p.tgt, p.hits * fire)
+    fire_f = active * p.can_fire * ((d_goal <= p.reach) & (s.cooldown <= 0))
+    if bool(fire_f.any()):
+        fire = fire_f > 0
+        raw = torch.zeros_like(s.hp).scatter_add_(1, p.tgt, p.damage * fire_f)
+        hits = torch.zeros_like(s.hp).scatter_add_(1, p.tgt, p.hits * fire_f)
         splashing = fire & p.splash if p.any_splash else None
         if splashing is not None and bool(splashing.any()):
             _splash(s, st, splashing, n_agents, raw, hits)
@@ -174,7 +192,7 @@ def tick(s: SimState, st: UnitTable, p: Plan, pairs: Pairs, grid: torch.Tensor |
         apply_damage(s, st, raw, hits)
         s.cooldown = torch.where(fire, st.cooldown, s.cooldown)
     if p.any_heal:  # medivac: 9 HP per second at 1 energy per 3 HP while in reach of a hurt bio unit
-        healing = active & p.heal_ok & (d_goal <= p.reach)
+        healing = (active > 0) & p.heal_ok & (d_goal <= p.reach)
         missing = (st.hp - s.hp).gather(1, p.tgt)
         amount = torch.minimum(torch.minimum(missing, s.energy * U.HP_PER_ENERGY),
                                torch.full_like(missing, U.HEAL_PER_LOOP * dt)) * healing
@@ -182,17 +200,24 @@ def tick(s: SimState, st: UnitTable, p: Plan, pairs: Pairs, grid: torch.Tensor |
         s.energy = s.energy - amount / U.HP_PER_ENERGY
 
     # Walk toward a MOVE point, or toward the target until it is within reach.
-    moving = s.alive & (p.is_move[..., 0] | active)
-    step = torch.minimum((d_goal - p.stop_at).clamp(min=0.0), st.speed_per_loop * dt) * moving
+    # Dead units never move: their step is 0 and every pair with a dead unit has no push.
+    moving = torch.maximum(p.is_move_f * alive_f, active)
+    step = torch.minimum((d_goal - p.stop_at).clamp(min=0.0), p.speed) * moving
     new_pos = s.pos + to_goal * (step / d_goal.clamp(min=1e-6))[..., None]
 
     # Soft separation: each unit of an overlapping pair (same collision class, both alive) steps
-    # back by half the overlap. Pairs as [B, P]; the incidence matmul scatters pushes onto units.
-    diff = torch.einsum("pu,bud->bpd", pairs.incidence, new_pos) + pairs.nudge  # [B, P, 2] pos_j - pos_i
-    dist = torch.hypot(diff[..., 0], diff[..., 1])
-    both = pairs.collide & s.alive.gather(1, pairs.i) & s.alive.gather(1, pairs.j)
+    # back by half the overlap. Pair-major: [U, 2B] positions, one matmul to pair differences and
+    # one to scatter the pushes back onto units.
+    b, u = s.hp.shape
+    n_pairs = pairs.i.shape[0]
+    flat = new_pos.permute(1, 2, 0).reshape(u, 2 * b)
+    diff = (pairs.incidence @ flat).view(n_pairs, 2, b) + pairs.nudge  # [P, 2, B] pos_j - pos_i
+    dist = (diff[:, 0] * diff[:, 0] + diff[:, 1] * diff[:, 1]).sqrt()  # [P, B]
+    alive_t = alive_f.t()  # [U, B]
+    both = pairs.collide * alive_t.index_select(0, pairs.i) * alive_t.index_select(0, pairs.j)
     coef = (pairs.rsum - dist).clamp(min=0.0) * both / (2.0 * dist.clamp(min=1e-6))
-    new_pos = new_pos + torch.einsum("bpd,pu->bud", diff * coef[..., None], pairs.incidence)
+    push = pairs.incidence_t @ (diff * coef[:, None, :]).view(n_pairs, 2 * b)  # [U, 2B]
+    new_pos = new_pos + push.view(u, 2, b).permute(2, 0, 1)
     new_pos = new_pos.clamp(0.0, MAP_MAX)
     if grid is not None:  # slide along walls: keep whichever axis stays pathable
         slide_x = torch.stack([new_pos[..., 0], s.pos[..., 1]], -1)
@@ -200,15 +225,17 @@ def tick(s: SimState, st: UnitTable, p: Plan, pairs: Pairs, grid: torch.Tensor |
         new_pos = torch.where(pathable(grid, new_pos)[..., None], new_pos,
                               torch.where(pathable(grid, slide_x)[..., None], slide_x,
                                           torch.where(pathable(grid, slide_y)[..., None], slide_y, s.pos)))
-    s.pos = torch.where(s.alive[..., None], new_pos, s.pos)
+    s.pos = new_pos
 
-    # Timers and regeneration (spec §2): shields after 10 s without damage; zerg HP; medivac energy.
     s.cooldown = (s.cooldown - dt).clamp(min=0.0)
     s.since_damage = s.since_damage + dt
-    if shields:
-        regen = (s.since_damage >= U.SHIELD_REGEN_DELAY_LOOPS) & s.alive
-        s.shield = torch.minimum(s.shield + (U.SHIELD_REGEN_PER_LOOP * dt) * regen, st.shield)
     s.alive = s.hp > 0
+
+
+def regenerate_shields(s: SimState, st: UnitTable, loops: float) -> None:
+    """Protoss shields: 2 per second once 10 s have passed without damage (applied once per step)."""
+    regen = (s.since_damage >= U.SHIELD_REGEN_DELAY_LOOPS) & s.alive
+    s.shield = torch.minimum(s.shield + (U.SHIELD_REGEN_PER_LOOP * loops) * regen, st.shield)
 
 
 def regenerate_slow(s: SimState, st: UnitTable, loops: float) -> None:

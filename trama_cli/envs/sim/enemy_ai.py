@@ -20,13 +20,13 @@ ENEMY_HEAL_SCAN = 6.0
 ARRIVED = 0.5  # an attack-move ends this close to its point
 
 
-def enemy_orders(s: SimState, st: UnitTable, dist: torch.Tensor, n_agents: int, mode: str,
+def enemy_orders(s: SimState, st: UnitTable, d_ae: torch.Tensor, n_agents: int, mode: str,
                  attack_point: torch.Tensor, has_healers: bool) -> None:
-    """Update the enemies' orders in place. dist [B, U, U]; attack_point [2]."""
+    """Update the enemies' orders in place. d_ae [B, A, E] agent-enemy distances; attack_point [2]."""
     a = n_agents
     ally_alive = s.alive[:, :a]  # [B, A]
     e_alive, e_order, e_tgt = s.alive[:, a:], s.order[:, a:], s.order_target[:, a:]
-    d_ea = dist[:, a:, :a]  # [B, E, A]
+    d_ea = d_ae.transpose(1, 2).contiguous()  # [B, E, A]
     busy = (e_order == TARGET) & s.alive.gather(1, e_tgt)
     idle = e_alive & ~busy & ~st.healer[:, a:]
     hittable = torch.where(st.air[:, None, :a], st.hits_air[:, a:, None], st.hits_ground[:, a:, None])
@@ -45,16 +45,16 @@ def enemy_orders(s: SimState, st: UnitTable, dist: torch.Tensor, n_agents: int, 
         new_order = torch.where(walk, torch.where(far, MOVE, NO_ORDER), new_order)
         new_point = torch.where(walk[..., None], attack_point.expand_as(new_point), new_point)
     if has_healers:
-        new_order, new_tgt, new_point = _medivacs(s, st, dist, a, new_order, new_tgt, new_point)
+        new_order, new_tgt, new_point = _medivacs(s, st, a, new_order, new_tgt, new_point)
     s.order = torch.cat([s.order[:, :a], new_order], 1)
     s.order_target = torch.cat([s.order_target[:, :a], new_tgt], 1)
     s.order_point = torch.cat([s.order_point[:, :a], new_point], 1)
 
 
-def _medivacs(s: SimState, st: UnitTable, dist: torch.Tensor, a: int, order: torch.Tensor, tgt: torch.Tensor,
+def _medivacs(s: SimState, st: UnitTable, a: int, order: torch.Tensor, tgt: torch.Tensor,
               point: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     healer = st.healer[:, a:] & s.alive[:, a:]  # [B, E]
-    d_ee = dist[:, a:, a:]  # [B, E, E] enemy -> friend
+    d_ee = torch.cdist(s.pos[:, a:], s.pos[:, a:])  # [B, E, E] enemy -> friend
     frac = s.hp[:, a:] / st.hp[:, a:]
     damaged = s.alive[:, a:] & st.bio[:, a:] & (frac < 1.0)
     cand = damaged[:, None, :] & (d_ee <= ENEMY_HEAL_SCAN)

@@ -10,7 +10,15 @@ import torch
 
 from trama_cli.envs.api import StepResult
 from trama_cli.envs.sim import rewards
-from trama_cli.envs.sim.dynamics import Pairs, pairwise, plan, regenerate_slow, terrain_grid, tick
+from trama_cli.envs.sim.dynamics import (
+    Pairs,
+    agent_offsets,
+    plan,
+    regenerate_shields,
+    regenerate_slow,
+    terrain_grid,
+    tick,
+)
 from trama_cli.envs.sim.enemy_ai import enemy_orders
 from trama_cli.envs.sim.features import make_layout, observe, ranges
 from trama_cli.envs.sim.spawn import Spawn, draw_spawn, full_health
@@ -66,6 +74,7 @@ class SimEnv:
         self.task_labels: list[str] = task.task_labels
         self.attack_point = torch.tensor(task.enemy_attack_point, device=self.device)
         self.move_vectors = torch.tensor(_MOVE_VECTORS, device=self.device) * MOVE_AMOUNT
+        self.pairs = Pairs.build(task.n_agents + task.n_enemies, self.device)
         self.env_info = _env_info(task)
         self.s = self._blank(n_envs)
         self.reset()
@@ -110,7 +119,7 @@ class SimEnv:
         fresh = self._fresh(spawn, rows)
         self.s.assign(rows, fresh)
         self.st = unit_stats(self.table, self.s.types)
-        self.pairs = Pairs.build(self.st)
+        self.pairs.set_units(self.st)
         self.has_shields = bool((self.st.shield > 0).any())
         self.has_slow_regen = bool((self.st.zerg | self.st.healer).any())
         self.has_healers = bool(self.st.healer[:, self.task.n_agents:].any())
@@ -130,12 +139,14 @@ class SimEnv:
             self._check(actions, running)
         s.last_action = torch.where(running[:, None], actions, s.last_action)
         self._orders(actions)
-        enemy_orders(s, self.st, self._dist, a, self.task.enemy_ai, self.attack_point, self.has_healers)
+        enemy_orders(s, self.st, self._d_ae, a, self.task.enemy_ai, self.attack_point, self.has_healers)
         prev_total = s.hp + s.shield
-        p = plan(s, self.st)
         dt = LOOPS_PER_STEP / self.ticks_per_step
+        p = plan(s, self.st, dt)
         for _ in range(self.ticks_per_step):  # a loop over ticks, never over envs or units
-            tick(s, self.st, p, self.pairs, self.grid, dt, a, self.has_shields)
+            tick(s, self.st, p, self.pairs, self.grid, dt, a)
+        if self.has_shields:
+            regenerate_shields(s, self.st, LOOPS_PER_STEP)
         if self.has_slow_regen:
             regenerate_slow(s, self.st, LOOPS_PER_STEP)
         # Orders end when a MOVE point is reached or a TARGET has died.
@@ -204,18 +215,19 @@ class SimEnv:
         fresh.dead_counted = ~fresh.alive
         fresh.order_point = spawn.pos.clone()
         first = self.s.episodes[rows] == 0  # SMACv2 fixes max_reward at each env's first reset
-        fresh.max_reward = torch.where(first, rewards.max_reward(unit_stats(self.table, spawn.types),
-                                                                 self.task.n_agents), self.s.max_reward[rows])
+        fresh.max_reward = torch.where(first, rewards.max_reward(self.table, spawn.types, self.task.n_agents),
+                                       self.s.max_reward[rows])
         fresh.episodes = self.s.episodes[rows] + 1
         return fresh
 
     def _refresh(self, keep: torch.Tensor | None, tag_twice: bool) -> None:
         """Recompute obs/state/avail once; rows where keep [B] is True keep their cache and tags."""
         old_tagger = self.s.tagger.clone()
-        diff, dist = pairwise(self.s.pos)
-        self._dist = dist  # reused by the enemy trigger at the next step (positions do not change in between)
+        a = self.task.n_agents
+        dx, dy, dist = agent_offsets(self.s.pos, a)
+        self._d_ae = dist[:, :, a:]  # reused by the enemy trigger at the next step (positions are unchanged)
         obs, state, avail = observe(self.s, self.st, self.layout, self.sight, self.shoot, self.grid, self.gen,
-                                    diff, dist, tag_twice)
+                                    dx, dy, dist, tag_twice)
         if keep is None or not hasattr(self, "_obs"):
             self._obs, self._state, self._avail = obs, state, avail
             return

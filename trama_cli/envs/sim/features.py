@@ -31,7 +31,8 @@ class Layout:
     shield_ally: bool
     shield_enemy: bool
     type_bits: torch.Tensor  # [n_types, T] one-hot row per type id (zero row if the type has no bit)
-    others: torch.Tensor  # [A, A-1] ally indices in increasing order, self skipped
+    others_flat: torch.Tensor  # [A * (A-1)] flat (agent, other) pair indices, self skipped, row-major
+    move_dirs: torch.Tensor  # [4, 2]
     gate: str  # "smacv2_bug", "per_row" or "none"
     own_pos: bool
 
@@ -42,9 +43,9 @@ def make_layout(task: Task, gate: str, device: torch.device) -> Layout:
     for i, name in enumerate(task.type_bit_order):
         bits[TYPE_ID[name], i] = 1.0
     a = task.n_agents
-    others = torch.tensor([[j for j in range(a) if j != i] for i in range(a)], dtype=torch.long, device=device)
+    others = torch.tensor([i * a + j for i in range(a) for j in range(a) if j != i], dtype=torch.long, device=device)
     return Layout(a, task.n_enemies, task.n_actions, task.ally_shield_bits == 1, task.enemy_shield_bits == 1,
-                  bits, others.view(a, max(a - 1, 0)), gate, task.obs_own_pos)
+                  bits, others, torch.tensor(MOVE_DIRS, device=device), gate, task.obs_own_pos)
 
 
 def ranges(task: Task, st: UnitTable) -> tuple[torch.Tensor, torch.Tensor]:
@@ -56,12 +57,13 @@ def ranges(task: Task, st: UnitTable) -> tuple[torch.Tensor, torch.Tensor]:
 
 def avail_actions(s: SimState, st: UnitTable, lay: Layout, shoot: torch.Tensor, dist: torch.Tensor,
                   grid: torch.Tensor | None) -> torch.Tensor:
-    """[B, A, n] bool: dead -> no-op only; stop; moves onto pathable cells; targets within shoot range."""
+    """[B, A, n] bool: dead -> no-op only; stop; moves onto pathable cells; targets within shoot range.
+
+    dist [B, A, U]: agent-to-unit distances."""
     a, e = lay.n_agents, lay.n_enemies
     alive = s.alive[:, :a]
-    dirs = torch.tensor(MOVE_DIRS, device=s.pos.device)
-    moves = pathable(grid, s.pos[:, :a, None, :] + dirs) & alive[..., None]  # [B, A, 4]
-    reach = dist[:, :a] <= shoot[:, :a, None]  # [B, A, U]
+    moves = pathable(grid, s.pos[:, :a, None, :] + lay.move_dirs) & alive[..., None]  # [B, A, 4]
+    reach = dist <= shoot[:, :a, None]  # [B, A, U]
     attack = reach[:, :, a:] & s.alive[:, None, a:]  # [B, A, E] enemy j alive, within range
     # A medivac's slots address allies that are alive and not medivacs (never itself).
     heal = reach[:, :, :a] & (s.alive[:, :a] & ~st.healer[:, :a])[:, None, :]  # [B, A, A]
@@ -89,14 +91,19 @@ def enemy_gate(s: SimState, lay: Layout, sight_a: torch.Tensor, d_ae: torch.Tens
     so row e survives only if every e' > e is open too. Updates s.tagger (the side effect).
     """
     b, a = s.tagger.shape[0], lay.n_agents
-    in_sight = s.alive[:, :a, None] & (d_ae < sight_a[..., None])  # [B, A, E]
-    rank = torch.rand(b, a, generator=gen, device=gen.device).argsort(1).argsort(1)  # visit position of agent
+    in_sight = (s.alive[:, :a, None] & (d_ae < sight_a[..., None])).float()  # [B, A, E]
+    order = torch.rand(b, a, generator=gen, device=gen.device).argsort(1)  # order[k] = agent visited k-th
+    rank = order.argsort(1)  # visit position of each agent
     no_later = (rank[:, None, :] <= rank[:, :, None]).float()  # [B, a, a'] a' is visited no later than a
-    seen = torch.bmm(no_later, in_sight.float()) > 0
+    seen = torch.bmm(no_later, in_sight) > 0
     tagged = s.tagger >= 0
     gate = tagged[:, None, :] | seen
-    first = torch.where(in_sight, rank[..., None], a).argmin(1)  # [B, E] first visitor with e in sight
-    s.tagger = torch.where(~tagged & in_sight.any(1), first, s.tagger)
+    # First visitor with e in sight: the smallest visit position among spotters (float min: argmin
+    # over a middle dim is very slow on CPU).
+    first_pos = (rank.float()[:, :, None] + a * (1.0 - in_sight)).amin(1)  # [B, E]; a = nobody
+    spotted = first_pos < a
+    first = order.gather(1, first_pos.long().clamp(max=a - 1))
+    s.tagger = torch.where(~tagged & spotted, first, s.tagger)
     if lay.gate == "smacv2_bug":
         closed_after = (~gate).flip(-1).cumsum(-1).flip(-1) - (~gate).long()  # closed rows e' > e
         return gate & (closed_after == 0)
@@ -104,12 +111,12 @@ def enemy_gate(s: SimState, lay: Layout, sight_a: torch.Tensor, d_ae: torch.Tens
 
 
 def observe(s: SimState, st: UnitTable, lay: Layout, sight: torch.Tensor, shoot: torch.Tensor,
-            grid: torch.Tensor | None, gen: torch.Generator, diff: torch.Tensor, dist: torch.Tensor,
+            grid: torch.Tensor | None, gen: torch.Generator, dx: torch.Tensor, dy: torch.Tensor, dist: torch.Tensor,
             tag_twice: bool = False) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """(obs [B, A, obs], state [B, state], avail [B, A, n]) of the current state.
 
-    diff [B, U, U, 2], dist [B, U, U]: pairwise(s.pos). tag_twice: after reset SMACv2 calls
-    get_obs() twice (reset's own call, then the runner's); the first call's tags reach the second.
+    dx, dy, dist [B, A, U]: agent_offsets(s.pos). tag_twice: after reset SMACv2 calls get_obs()
+    twice (reset's own call, then the runner's); the first call's tags reach the second.
     """
     a, e = lay.n_agents, lay.n_enemies
     avail = avail_actions(s, st, lay, shoot, dist, grid)
@@ -118,39 +125,67 @@ def observe(s: SimState, st: UnitTable, lay: Layout, sight: torch.Tensor, shoot:
     sr = sight[:, :a]  # [B, A]
     alive_a = s.alive[:, :a]
 
-    # Enemy rows [B, A, E, 5 + s_e + T].
-    d_ae = dist[:, :a, a:]
-    rel_e = diff[:, :a, a:] / sr[..., None, None]
-    visible = s.alive[:, None, a:] & (d_ae < sr[..., None])
+    # Every block is written straight into one preallocated obs tensor (no stack/cat copies).
+    b = s.hp.shape[0]
+    t = lay.type_bits.shape[1]
+    fe, fa = 5 + lay.shield_enemy + t, 5 + lay.shield_ally + t
+    start_a = 4 + e * fe
+    obs = torch.empty(b, a, start_a + (a - 1) * fa + 1 + lay.shield_ally + 2 * lay.own_pos + t, device=s.hp.device)
+    obs[..., :4] = avail[..., 2:6]  # move bits (all False for a dead agent)
+
+    # Enemy rows [B, A, E, fe]: shootable, dist, dx, dy (/ sight), health, [shield], type bits.
+    d_ae = dist[:, :, a:]
+    visible = s.alive[:, None, a:] & (d_ae < sr[..., None]) & alive_a[..., None]
     if lay.gate != "none":
         if tag_twice:
             enemy_gate(s, lay, sr, d_ae, gen)
         visible = visible & enemy_gate(s, lay, sr, d_ae, gen)
+    vis = visible.float()
+    scaled = vis / sr[..., None]
+    rows = obs[..., 4:start_a].unflatten(-1, (e, fe))
     n_slots = lay.n_actions - 6
-    shootable = avail[..., 6:6 + min(e, n_slots)].float()  # a medivac's slot e is the heal bit of ally e
-    shootable = torch.nn.functional.pad(shootable, (0, e - shootable.shape[-1]))
-    cols = [shootable, d_ae / sr[..., None], rel_e[..., 0], rel_e[..., 1], hp[:, None, a:].expand(-1, a, -1)]
+    k = min(e, n_slots)  # a medivac's slot e is the heal bit of ally e; slots past the end read 0
+    torch.mul(avail[..., 6:6 + k], vis[..., :k], out=rows[..., :k, 0])
+    rows[..., k:, 0] = 0.0
+    torch.mul(d_ae, scaled, out=rows[..., 1])
+    torch.mul(dx[:, :, a:], scaled, out=rows[..., 2])
+    torch.mul(dy[:, :, a:], scaled, out=rows[..., 3])
+    torch.mul(hp[:, None, a:], vis, out=rows[..., 4])
     if lay.shield_enemy:
-        cols.append(sh[:, None, a:].expand(-1, a, -1))
-    enemy = torch.cat([torch.stack(cols, -1), bits[:, None, a:].expand(-1, a, -1, -1)], -1) * visible[..., None]
+        torch.mul(sh[:, None, a:], vis, out=rows[..., 5])
+    torch.mul(bits[:, None, a:], vis[..., None], out=rows[..., fe - t:])
 
-    # Ally rows [B, A, A-1, 5 + s_a + T], other agents in increasing index.
-    idx = lay.others  # [A, A-1]
-    d_aa = dist[:, :a, :a][:, torch.arange(a, device=idx.device)[:, None], idx]  # [B, A, A-1]
-    rel_a = diff[:, :a, :a][:, torch.arange(a, device=idx.device)[:, None], idx] / sr[..., None, None]
-    seen_a = s.alive[:, :a][:, idx] & (d_aa < sr[..., None])
-    cols = [torch.ones_like(d_aa), d_aa / sr[..., None], rel_a[..., 0], rel_a[..., 1], hp[:, :a][:, idx]]
+    # Ally rows [B, A, A-1, fa] for the other agents in increasing index: visible, dist, dx, dy,
+    # health, [shield], type bits. `others_flat` picks the off-diagonal (agent, other) pairs.
+    def others(x: torch.Tensor) -> torch.Tensor:  # [B, A, A, ...] -> [B, A, A-1, ...]
+        return x.flatten(1, 2).index_select(1, lay.others_flat).view(b, a, a - 1, *x.shape[3:])
+
+    d_aa, dx_aa, dy_aa = others(dist[:, :, :a]), others(dx[:, :, :a]), others(dy[:, :, :a])
+    seen = others((s.alive[:, None, :a] & alive_a[..., None]).expand(-1, -1, a)) & (d_aa < sr[..., None])
+    seen_f = seen.float()
+    scaled = seen_f / sr[..., None]
+    rows = obs[..., start_a:start_a + (a - 1) * fa].unflatten(-1, (a - 1, fa))
+    rows[..., 0] = seen_f
+    torch.mul(d_aa, scaled, out=rows[..., 1])
+    torch.mul(dx_aa, scaled, out=rows[..., 2])
+    torch.mul(dy_aa, scaled, out=rows[..., 3])
+    torch.mul(others(hp[:, None, :a].expand(-1, a, -1)), seen_f, out=rows[..., 4])
     if lay.shield_ally:
-        cols.append(sh[:, :a][:, idx])
-    ally = torch.cat([torch.stack(cols, -1), bits[:, :a][:, idx]], -1) * seen_a[..., None]
+        torch.mul(others(sh[:, None, :a].expand(-1, a, -1)), seen_f, out=rows[..., 5])
+    torch.mul(others(bits[:, None, :a].expand(-1, a, -1, -1)), seen_f[..., None], out=rows[..., fa - t:])
 
-    # Own features [B, A, 1 + s_a + 2 + T].
-    own = [hp[:, :a, None]] + ([sh[:, :a, None]] if lay.shield_ally else [])
+    # Own features: health, [shield], [x / 32, y / 32], type bits; zeros for a dead agent.
+    live = alive_a.float()[..., None]
+    col = start_a + (a - 1) * fa
+    torch.mul(hp[:, :a, None], live, out=obs[..., col:col + 1])
+    col += 1
+    if lay.shield_ally:
+        torch.mul(sh[:, :a, None], live, out=obs[..., col:col + 1])
+        col += 1
     if lay.own_pos:
-        own.append(s.pos[:, :a] / MAX_DISTANCE)
-    own.append(bits[:, :a])
-    obs = torch.cat([avail[..., 2:6].float(), enemy.flatten(2), ally.flatten(2), torch.cat(own, -1)], -1)
-    obs = obs * alive_a[..., None]
+        torch.mul(s.pos[:, :a], live / MAX_DISTANCE, out=obs[..., col:col + 2])
+        col += 2
+    torch.mul(bits[:, :a], live, out=obs[..., col:])
     return obs, state_vector(s, st, lay, hp, sh, bits), avail
 
 

@@ -15,10 +15,10 @@ NEGATIVE_SCALE = 0.5
 SCALE_RATE = 20.0
 
 
-def max_reward(st: UnitTable, n_agents: int) -> torch.Tensor:
+def max_reward(table: UnitTable, types: torch.Tensor, n_agents: int) -> torch.Tensor:
     """[B] SMACv2's scale denominator: E * 10 + 200 + sum of the enemies' max HP + shields."""
-    enemy_total = (st.hp[:, n_agents:] + st.shield[:, n_agents:]).sum(1)
-    return (st.hp.shape[1] - n_agents) * DEATH_VALUE + WIN_VALUE + enemy_total
+    enemies = types[:, n_agents:]
+    return enemies.shape[1] * DEATH_VALUE + WIN_VALUE + (table.hp[enemies] + table.shield[enemies]).sum(1)
 
 
 def game_end(task: Task, s: SimState, st: UnitTable) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:

@@ -6,6 +6,7 @@ reset, A agents, E enemies, U = A + E units (allies first).
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -39,25 +40,36 @@ def _rand(gen: torch.Generator, *shape: int) -> torch.Tensor:
     return torch.rand(*shape, generator=gen, device=gen.device)
 
 
+@functools.lru_cache(maxsize=256)
+def _const(values: tuple, device: torch.device, dtype: torch.dtype = torch.float32) -> torch.Tensor:
+    """A small constant tensor, built once per device (spawning runs at every reset)."""
+    return torch.tensor(values, dtype=dtype, device=device)
+
+
 def _categorical(weights: tuple[float, ...], n: int, gen: torch.Generator) -> torch.Tensor:
-    w = torch.tensor(weights, dtype=torch.float32, device=gen.device)
+    w = _const(weights, gen.device)
     return torch.multinomial(w, n, replacement=True, generator=gen) if n else torch.zeros(0, dtype=torch.long,
                                                                                           device=gen.device)
 
 
-def composition_ids(task: Task, ally_types: torch.Tensor) -> torch.Tensor:
-    """[N, A] type ids -> [N] index into task.compositions() (by unit counts, order-free)."""
+@functools.lru_cache(maxsize=64)
+def _composition_table(task: Task, device: torch.device) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """(type ids [K], count weights [K], table): table[sum_k count_k * weight_k] = composition index."""
     comps = task.compositions()
     names = sorted({u for c in comps for u in c})
-    ids = torch.tensor([TYPE_ID[u] for u in names], device=ally_types.device)
     base = task.n_agents + 1
-    counts = (ally_types[:, :, None] == ids).sum(1)  # [N, n_names]
-    weights = base ** torch.arange(len(names), device=ally_types.device)
-    key = (counts * weights).sum(1)
-    table = torch.full((base ** len(names),), -1, dtype=torch.long, device=ally_types.device)
+    table = torch.full((base ** len(names),), -1, dtype=torch.long)
     for i, comp in enumerate(comps):
         table[sum(comp.count(u) * base**j for j, u in enumerate(names))] = i
-    return table[key]
+    ids = torch.tensor([TYPE_ID[u] for u in names])
+    return ids.to(device), (base ** torch.arange(len(names))).to(device), table.to(device)
+
+
+def composition_ids(task: Task, ally_types: torch.Tensor) -> torch.Tensor:
+    """[N, A] type ids -> [N] index into task.compositions() (by unit counts, order-free)."""
+    ids, weights, table = _composition_table(task, ally_types.device)
+    counts = (ally_types[:, :, None] == ids).sum(1)  # [N, n_names]
+    return table[(counts * weights).sum(1)]
 
 
 def draw_teams(task: Task, n: int, gen: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
@@ -66,7 +78,7 @@ def draw_teams(task: Task, n: int, gen: torch.Generator) -> tuple[torch.Tensor, 
     a, e = task.n_agents, task.n_enemies
     teams = task.teams
     if isinstance(teams, Combinations):
-        table = torch.tensor([[TYPE_ID[u] for u in c] for c in teams.combos], device=dev)  # [C, A]
+        table = _const(tuple(tuple(TYPE_ID[u] for u in c) for c in teams.combos), dev, torch.long)  # [C, A]
         team = table[_categorical(teams.weights, n, gen)]
         team = team.gather(1, _rand(gen, n, a).argsort(1))  # TRAMA shuffles the list; enemies copy it
         return team, team[:, :e].clone()
@@ -124,7 +136,7 @@ def draw_starts(task: Task, n: int, gen: torch.Generator) -> tuple[torch.Tensor,
     diag_of_group = _rand(gen, n, 4).argsort(1)  # distinct diagonals, drawn without replacement
     t = _rand(gen, n, 4)
     diag = diag_of_group.gather(1, group)  # [N, E]
-    sign = torch.tensor(DIAGONALS, device=dev)[diag]  # [N, E, 2]
+    sign = _const(DIAGONALS, dev)[diag]  # [N, E, 2]
     tg = t.gather(1, group)[..., None]
     s_enemies = tg * (CENTRE + 2.0 * sign) + (1.0 - tg) * (CENTRE + CENTRE * ratio * sign)
 

@@ -1,0 +1,146 @@
+"""Training-core throughput. Prints CSV rows: benchmark,case,metric,value,unit.
+
+Cases
+- learner update (ms, median of --repeats after warm-up) for QMIX / QPLEX / VDN at batch 32 x T x 5 agents,
+  protoss 5v5 shapes (obs 92, state 130, 11 actions), T = 100 and 200;
+- replay buffer bytes for 5000 protoss 5v5 episodes at T = 200 (float16 and float32 obs/state);
+- float16 storage error measured on real simulator observations/states and its effect on Q-values;
+- whole training: env-steps/s of `--train-steps` env steps (default 50k) of surcomb4 with QPLEX, default config.
+
+Run: .venv/bin/python benchmarks/train_throughput.py [--threads 2] [--train-steps 50000] [--skip-train]
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import torch
+
+from trama_cli.config import Config
+from trama_cli.learn.buffer import ReplayBuffer
+from trama_cli.learn.episodes import Episodes
+from trama_cli.learn.learner import QLearner
+from trama_cli.learn.methods import EnvSpec, build_method
+from trama_cli.nets.agent import RNNAgent, agent_input_dim, build_agent_inputs
+
+PROTOSS = EnvSpec(n_agents=5, n_actions=11, obs_dim=92, state_dim=130, episode_limit=200, unit_dim=8)
+
+
+def row(case: str, metric: str, value: float, unit: str) -> None:
+    print(f"train_throughput,{case},{metric},{value:.6g},{unit}", flush=True)
+
+
+def synthetic_batch(b: int, t: int, spec: EnvSpec, seed: int = 0) -> Episodes:
+    g = torch.Generator().manual_seed(seed)
+    avail = torch.rand(b, t + 1, spec.n_agents, spec.n_actions, generator=g) > 0.3
+    avail[..., 0] = True
+    return Episodes(
+        obs=torch.rand(b, t + 1, spec.n_agents, spec.obs_dim, generator=g),
+        state=torch.rand(b, t + 1, spec.state_dim, generator=g),
+        avail=avail,
+        actions=torch.randint(0, spec.n_actions, (b, t, spec.n_agents), generator=g),
+        reward=torch.rand(b, t, generator=g),
+        terminated=torch.zeros(b, t, dtype=torch.bool),
+        filled=torch.ones(b, t, dtype=torch.bool),
+        lengths=torch.full((b,), t),
+        task_ids=torch.zeros(b, dtype=torch.long),
+    )
+
+
+def bench_update(method: str, t: int, repeats: int) -> float:
+    torch.manual_seed(0)
+    cfg = Config(method=method)
+    m = build_method(cfg, PROTOSS, torch.Generator().manual_seed(0))
+    agent = RNNAgent(agent_input_dim(PROTOSS.obs_dim, PROTOSS.n_actions, PROTOSS.n_agents), PROTOSS.n_actions)
+    learner = QLearner(agent, m.build_mixer(), m, cfg.learner)
+    batch = synthetic_batch(32, t, PROTOSS)
+    for _ in range(3):
+        learner.update(batch, 0)
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        learner.update(batch, 0)
+        times.append(time.perf_counter() - t0)
+    return 1000 * statistics.median(times)
+
+
+def bench_buffer() -> None:
+    for dtype in (torch.float16, torch.float32):
+        buf = ReplayBuffer(5000, 200, 5, 92, 130, 11, obs_dtype=dtype)
+        name = str(dtype).replace("torch.", "")
+        row(f"buffer_5000x200_protoss5v5_{name}", "bytes", buf.nbytes(), "B")
+        row(f"buffer_5000x200_protoss5v5_{name}", "gib", buf.nbytes() / 2**30, "GiB")
+
+
+def bench_float16() -> None:
+    """Round-trip error of float16 storage on real simulator data, and the Q-value change it causes."""
+    from trama_cli.envs import make_env
+    from trama_cli.learn.methods import VDN
+    from trama_cli.learn.runner import run_episodes
+
+    env = make_env("surcomb4", 32, 0)
+    spec = EnvSpec.from_env_info(env.env_info)
+    torch.manual_seed(0)
+    agent = RNNAgent(agent_input_dim(spec.obs_dim, spec.n_actions, spec.n_agents), spec.n_actions)
+    eps, _ = run_episodes(env, agent, VDN(Config(), spec, torch.Generator()), epsilon=1.0, test=False,
+                          generator=torch.Generator().manual_seed(0))
+    obs16 = eps.obs.half().float()
+    state16 = eps.state.half().float()
+    row("float16_storage", "obs_max_abs_error", float((obs16 - eps.obs).abs().max()), "abs")
+    row("float16_storage", "state_max_abs_error", float((state16 - eps.state).abs().max()), "abs")
+    last = torch.cat([torch.full_like(eps.actions[:, :1], -1), eps.actions], dim=1)
+    h0 = torch.zeros(eps.batch_size, spec.n_agents, agent.hidden_dim)
+    with torch.no_grad():
+        q32, _ = agent.unroll(build_agent_inputs(eps.obs, last, spec.n_actions), h0)
+        q16, _ = agent.unroll(build_agent_inputs(obs16, last, spec.n_actions), h0)
+    mask = eps.filled
+    diff = (q32[:, :-1] - q16[:, :-1]).abs()[mask]
+    row("float16_storage", "q_max_abs_diff", float(diff.max()), "abs")
+    row("float16_storage", "q_abs_mean", float(q32[:, :-1].abs()[mask].mean()), "abs")
+    greedy_changed = (q32[:, :-1].argmax(-1) != q16[:, :-1].argmax(-1))[mask].float().mean()
+    row("float16_storage", "greedy_action_changed_share", float(greedy_changed), "share")
+
+
+def bench_training(steps: int) -> None:
+    from trama_cli.learn.loop import default_env_factory, train
+    from trama_cli.runs import RunFolder
+
+    cfg = Config(task="surcomb4", method="qplex", seed=0, t_max=steps)
+    cfg = replace(cfg, explore=replace(cfg.explore, epsilon_anneal_steps=50_000))
+    with tempfile.TemporaryDirectory() as tmp:
+        run = RunFolder.create(Path(tmp) / "run", cfg)
+        t0 = time.perf_counter()
+        counters = train(cfg, run, default_env_factory("sim"))
+        elapsed = time.perf_counter() - t0
+    case = f"surcomb4_qplex_{steps}steps_B{cfg.batch_envs}"
+    row(case, "env_steps_per_s", counters.t_env / elapsed, "steps/s")
+    row(case, "wall_s", elapsed, "s")
+    row(case, "episodes", counters.episode, "episodes")
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--repeats", type=int, default=15)
+    parser.add_argument("--train-steps", type=int, default=50_000)
+    parser.add_argument("--skip-train", action="store_true")
+    args = parser.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    print("benchmark,case,metric,value,unit")
+    for t in (100, 200):
+        for method in ("qmix", "qplex", "vdn"):
+            row(f"update_{method}_b32_t{t}_a5", "ms_per_update", bench_update(method, t, args.repeats), "ms")
+    bench_buffer()
+    bench_float16()
+    if not args.skip_train:
+        bench_training(args.train_steps)
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])

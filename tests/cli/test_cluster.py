@@ -1,0 +1,101 @@
+"""`trama cluster` in-process on a tiny TRAMA run of the simulator."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pandas as pd
+import pytest
+import torch
+from sklearn.metrics import adjusted_rand_score, normalized_mutual_info_score
+from typer.testing import CliRunner
+
+from trama_cli.cli.app import app
+from trama_cli.learn import methods
+from trama_cli.learn.trama_method import build_trama
+from trama_cli.trama.cluster_report import ASSIGNMENT_COLUMNS
+
+TINY = [
+    "--set", "test.episodes=2", "--set", "learner.batch_size_episodes=4", "--set", "buffer.capacity_episodes=32",
+    "--set", "checkpoint.interval_steps=100000", "--set", "test.interval_steps=100000", "--set", "log.interval_steps=100",
+    "--set", "trama.cluster_start_t_env=0", "--set", "trama.cluster_min_samples=8", "--set", "trama.n_codes=64",
+    "--set", "trama.cluster_interval_episodes=4", "--set", "trama.classifier_epochs=20",
+]
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    torch.set_num_threads(1)
+    mp = pytest.MonkeyPatch()
+    if "trama" not in methods.METHODS:  # until the core's METHODS map lists it
+        mp.setitem(methods.METHODS, "trama", build_trama)
+    root = tmp_path_factory.mktemp("runs")
+    for method in ("trama", "qmix"):
+        result = CliRunner().invoke(app, ["train", "surcomb3", "--method", method, "--t-max", "300", "--batch-envs", "4",
+                                          "--runs-dir", str(root), *(TINY if method == "trama" else TINY[:12])])
+        assert result.exit_code == 0, result.output
+    yield root
+    mp.undo()
+
+
+def _trama(root: Path) -> Path:
+    return root / "surcomb3" / "trama" / "trama_seed0"
+
+
+def test_cluster_writes_assignments_centroids_summary_and_figure(runs):
+    run = _trama(runs)
+    result = CliRunner().invoke(app, ["cluster", str(run), "--episodes", "12"])
+    assert result.exit_code == 0, result.output
+    folders = [p for p in (run / "clusters").iterdir() if not p.name.startswith(".")]
+    assert len(folders) == 1
+    out = folders[0]
+    frame = pd.read_csv(out / "assignments.csv")
+    assert list(frame.columns) == ASSIGNMENT_COLUMNS and len(frame) == 12
+    summary = json.loads((out / "summary.json").read_text())
+    # Trained centroids are reused at the run's n_cl (surcomb3: 4), so classes keep their training meaning.
+    assert summary["init"] == "trained_centroids" and summary["n_cl"] == 4
+    assert summary["ari"] == pytest.approx(adjusted_rand_score(frame["task_id"], frame["label"]))
+    assert summary["nmi"] == pytest.approx(normalized_mutual_info_score(frame["task_id"], frame["label"]))
+    assert summary["prediction_agreement"] == pytest.approx((frame["label"] == frame["pred_majority_class"]).mean())
+    assert frame["label"].between(0, 3).all() and frame["pred_majority_class"].between(0, 3).all()
+    assert set(frame["task_label"]) <= {"3s2z|surrounded", "2c3z|surrounded", "2c3s|surrounded"}
+    centroids = pd.read_csv(out / "centroids.csv")
+    assert list(centroids.columns) == ["class", "c0", "c1", "c2", "c3"] and len(centroids) == 4
+    assert (out / "embedding.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_cluster_with_other_n_cl_is_fresh_and_deterministic(runs):
+    run = _trama(runs)
+    frames = []
+    for _ in range(2):
+        result = CliRunner().invoke(app, ["cluster", str(run), "--episodes", "10", "--n-cl", "3", "--seed", "1"])
+        assert result.exit_code == 0, result.output
+        # named by the resolved checkpoint step, so "latest" keeps meaning the same folder later
+        (out,) = (run / "clusters").glob("[0-9]*_ep10_k3_seed1")
+        assert json.loads((out / "summary.json").read_text())["init"] == "kmeans++"
+        frames.append(pd.read_csv(out / "assignments.csv"))
+    pd.testing.assert_frame_equal(frames[0], frames[1])
+    assert frames[0]["label"].nunique() <= 3
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["cluster", "{missing}"], "is not a run folder"),
+        (["cluster", "{qmix}"], "needs a run trained with --method trama"),
+        (["cluster", "{trama}", "--episodes", "3", "--n-cl", "3"], "must exceed the number of classes"),
+        (["cluster", "{trama}", "--n-cl", "1"], "--n-cl must be >= 2"),
+        (["cluster", "{trama}", "--checkpoint", "12345"], "not found"),
+    ],
+)
+def test_bad_input_is_one_line_exit_2_and_writes_nothing(runs, tmp_path, args, message):
+    paths = {"missing": str(tmp_path / "nope"), "qmix": str(runs / "surcomb3" / "qmix" / "qmix_seed0"),
+             "trama": str(_trama(runs))}
+    before = sorted(p.name for p in (_trama(runs) / "clusters").iterdir()) if (_trama(runs) / "clusters").exists() else []
+    result = CliRunner().invoke(app, [a.format(**paths) for a in args])
+    assert result.exit_code == 2
+    lines = [line for line in result.output.splitlines() if line.strip()]
+    assert len(lines) == 1 and message in lines[0]
+    after = sorted(p.name for p in (_trama(runs) / "clusters").iterdir()) if (_trama(runs) / "clusters").exists() else []
+    assert after == before

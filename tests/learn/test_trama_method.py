@@ -1,0 +1,282 @@
+"""The TRAMA method's hooks inside the training core: rollouts, learner losses and gradients, VQ-VAE schedule,
+code sequences, clustering + labels, test metrics, checkpoints. Built on the cue-match env (seconds)."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from trama_cli import schema
+from trama_cli.learn import methods
+from trama_cli.learn.loop import build, train
+from trama_cli.learn.runner import run_episodes
+from trama_cli.learn.trama_method import (
+    CLASS_FIELD,
+    CODES_FIELD,
+    LABEL_FIELD,
+    TramaMethod,
+    TramaQMIX,
+    TramaQPLEX,
+    build_trama,
+    majority_class,
+    state_mask,
+)
+from trama_cli.nets.agent import build_agent_inputs
+from trama_cli.nets.mixers import QMixer, QPLEXMixer
+from trama_cli.runs import RunFolder, read_metrics
+
+TRAMA_TINY = [
+    "trama.n_cl=3",
+    "trama.n_codes=32",
+    "trama.cluster_start_t_env=1000000000",  # tests call cluster() themselves
+    "trama.cluster_min_samples=40",
+    "trama.cluster_interval_episodes=40",
+    "trama.classifier_epochs=50",
+]
+
+
+@pytest.fixture(autouse=True)
+def _trama_registered(monkeypatch):
+    if "trama" not in methods.METHODS:  # until the core's METHODS map lists it
+        monkeypatch.setitem(methods.METHODS, "trama", build_trama)
+
+
+def _cfg(make_config, extra=None, t_max=1500, seed=0):
+    return make_config("trama", t_max=t_max, seed=seed, extra=TRAMA_TINY + (extra or []))
+
+
+def _filled_buffer(c, rounds=6):
+    for _ in range(rounds):
+        episodes, _ = run_episodes(c.env, c.agent, c.method, epsilon=1.0, test=False, generator=c.explore_gen)
+        slots = c.buffer.insert(episodes)
+        c.method.on_episodes_stored(c.buffer, slots, t_env=0, episode=0)  # episode 0: never due after the first
+    return c
+
+
+def test_mixer_choice_and_agent_input(make_config, make_cue_factory):
+    for mixer, cls, mixer_cls in (("qplex", TramaQPLEX, QPLEXMixer), ("qmix", TramaQMIX, QMixer)):
+        c = build(_cfg(make_config, [f"trama.mixer={mixer}"]), make_cue_factory())
+        assert type(c.method) is cls and isinstance(c.learner.mixer, mixer_cls)
+        # Q-network input = [obs, last action, agent id, g] with g 32-d (f_g) ...
+        assert c.agent.input_dim == c.spec.obs_dim + c.spec.n_actions + c.spec.n_agents + 32
+    # ... or the one-hot itself under the one-hot ablation
+    c = build(_cfg(make_config, ["trama.class_repr=one_hot"]), make_cue_factory())
+    assert c.method.extra_dim == 3
+
+
+def test_rollout_samples_classes_in_training_and_takes_argmax_at_test(make_config, make_cue_factory):
+    c = build(_cfg(make_config), make_cue_factory())
+    m = c.method
+    train_eps, _ = run_episodes(c.env, c.agent, m, epsilon=0.5, test=False, generator=c.explore_gen)
+    test_eps, _ = run_episodes(c.test_env, c.agent, m, epsilon=0.0, test=True, generator=c.explore_gen)
+    for eps in (train_eps, test_eps):
+        cls = eps.fields[CLASS_FIELD][:, : eps.max_t].long()  # [B, T, A]
+        acted = eps.filled[..., None].expand_as(cls)
+        assert bool((cls[acted] >= 0).all() & (cls[acted] < 3).all()) and bool((cls[~acted] == -1).all())
+    # Recompute pi_zeta over the test episodes: the recorded class is its argmax at every acting step.
+    last = torch.cat([torch.full_like(test_eps.actions[:, :1], -1), test_eps.actions], dim=1)
+    inputs = build_agent_inputs(test_eps.obs, last, c.spec.n_actions)[:, : test_eps.max_t]
+    with torch.no_grad():
+        greedy = m.predictor(inputs)[0].argmax(-1)
+    acted = test_eps.filled[..., None].expand_as(greedy)
+    assert torch.equal(test_eps.fields[CLASS_FIELD][:, : test_eps.max_t].long()[acted], greedy[acted])
+    # Training rollouts sample: with an untrained predictor (near-uniform softmax) not every step is the argmax.
+    last = torch.cat([torch.full_like(train_eps.actions[:, :1], -1), train_eps.actions], dim=1)
+    inputs = build_agent_inputs(train_eps.obs, last, c.spec.n_actions)[:, : train_eps.max_t]
+    with torch.no_grad():
+        greedy = m.predictor(inputs)[0].argmax(-1)
+    acted = train_eps.filled[..., None].expand_as(greedy)
+    assert not torch.equal(train_eps.fields[CLASS_FIELD][:, : train_eps.max_t].long()[acted], greedy[acted])
+
+
+def test_codes_stored_on_insert_and_refreshed_when_sampled(make_config, make_cue_factory):
+    c = _filled_buffer(build(_cfg(make_config), make_cue_factory()), rounds=3)
+    m = c.method
+    stored = c.buffer.gather(torch.arange(len(c.buffer)))
+    assert torch.equal(stored.fields[CODES_FIELD].long(), m.encode(stored))
+    assert bool((stored.fields[CODES_FIELD][~state_mask(stored)] == -1).all())
+    # After the encoder moves, a sampled episode gets its sequence re-encoded and written back.
+    with torch.no_grad():
+        for p in m.vqvae.encoder.parameters():
+            p.add_(torch.randn_like(p))
+    batch = c.buffer.sample(16, c.sample_gen)
+    m.before_update(batch, t_env=0, episode=1)
+    c.learner.update(batch, 1)
+    m.after_update(batch, 0, 1, c.buffer)
+    again = c.buffer.gather(batch.slots)
+    assert torch.equal(again.fields[CODES_FIELD].long(), m.encode(again))
+
+
+def _update(c, episode, t_env=0):
+    batch = c.buffer.sample(16, c.sample_gen)
+    c.method.before_update(batch, t_env, episode)
+    metrics = c.learner.update(batch, episode)
+    rows = c.method.after_update(batch, t_env, episode, c.buffer)
+    return batch, metrics, rows
+
+
+def test_clustering_labels_buffer_trains_classifier_and_labels_new_episodes(make_config, make_cue_factory):
+    c = _filled_buffer(build(_cfg(make_config), make_cue_factory()), rounds=6)
+    m = c.method
+    assert bool((c.buffer.fields[LABEL_FIELD][: len(c.buffer)] == -1).all()) and not m.classifier.trained
+    rows = m.cluster(c.buffer)
+    for key in (schema.CLUSTER_SILHOUETTE, schema.CLUSTER_N_CL, schema.CLUSTER_ARI, schema.CLUSTER_NMI,
+                schema.CLUSTER_CLASSIFIER_LOSS):
+        assert key in rows
+    assert schema.CLUSTER_PRESERVED not in rows  # nothing to preserve the first time
+    labels = c.buffer.fields[LABEL_FIELD][: len(c.buffer)].long()
+    assert bool((labels >= 0).all() & (labels < 3).all()) and m.classifier.trained
+    # Re-clustering the same sequences from the carried centroids keeps every label.
+    again = m.cluster(c.buffer)
+    assert again[schema.CLUSTER_PRESERVED] == 1.0
+    assert torch.equal(c.buffer.fields[LABEL_FIELD][: len(c.buffer)].long(), labels)
+    # Unlabelled sampled episodes get f_psi's class; labelled ones keep theirs.
+    episodes, _ = run_episodes(c.env, c.agent, m, epsilon=1.0, test=False, generator=c.explore_gen)
+    slots = c.buffer.insert(episodes)
+    m.on_episodes_stored(c.buffer, slots, t_env=0, episode=0)
+    batch = c.buffer.gather(torch.cat([slots, torch.tensor([0, 1])]))
+    stored = batch.fields[LABEL_FIELD].clone()
+    assert bool((stored[:-2] == -1).all())
+    m.before_update(batch, 0, 1)
+    filled = batch.fields[LABEL_FIELD]
+    assert torch.equal(filled[-2:], stored[-2:].long())
+    assert torch.equal(filled[:-2], m.label_with_classifier(m.encode(batch))[:-2])
+
+
+def test_task_ids_never_reach_agents_or_labels(make_config, make_cue_factory):
+    """Same seed, shuffled ground-truth task ids: identical classes, codes and cluster labels; only ARI moves."""
+    outcomes = []
+    for shuffle in (False, True):
+        c = _filled_buffer(build(_cfg(make_config), make_cue_factory()), rounds=6)
+        if shuffle:
+            c.buffer.task_ids[: len(c.buffer)] = c.buffer.task_ids[: len(c.buffer)].flip(0)
+        rows = c.method.cluster(c.buffer)
+        n = len(c.buffer)
+        outcomes.append((c.buffer.fields[CLASS_FIELD][:n].clone(), c.buffer.fields[CODES_FIELD][:n].clone(),
+                         c.buffer.fields[LABEL_FIELD][:n].clone(), rows[schema.CLUSTER_ARI]))
+    for a, b in zip(outcomes[0][:3], outcomes[1][:3], strict=True):
+        assert torch.equal(a, b)
+    assert outcomes[0][3] != outcomes[1][3]
+
+
+def test_predictor_and_f_g_gradients_and_frozen_option(make_config, make_cue_factory):
+    for frozen in (False, True):
+        c = _filled_buffer(build(_cfg(make_config, [f"trama.class_repr_frozen={str(frozen).lower()}"]),
+                                 make_cue_factory()), rounds=6)
+        m = c.method
+        m.cluster(c.buffer)  # labels exist: the predictor's CE is active
+        f_g_before = [p.detach().clone() for p in m.class_repr.parameters()]
+        pred_before = [p.detach().clone() for p in m.predictor.parameters()]
+        _, metrics, rows = _update(c, 1)
+        assert rows[schema.PREDICTOR_LOSS] > 0
+        assert metrics["loss"] > metrics["td_loss"]  # 0.1 x CE is in the RL loss
+        assert all(not torch.equal(a, b) for a, b in zip(pred_before, m.predictor.parameters(), strict=True))
+        moved = [not torch.equal(a, b) for a, b in zip(f_g_before, m.class_repr.parameters(), strict=True)]
+        assert all(moved) if not frozen else not any(moved)
+
+
+def test_predictor_loss_is_zero_before_any_label(make_config, make_cue_factory):
+    c = _filled_buffer(build(_cfg(make_config), make_cue_factory()), rounds=3)
+    _, metrics, rows = _update(c, 1)
+    assert rows[schema.PREDICTOR_LOSS] == 0.0
+    assert metrics["loss"] == pytest.approx(metrics["td_loss"], abs=1e-6)
+
+
+def test_vqvae_steps_on_schedule_and_logs_every_update(make_config, make_cue_factory):
+    c = _filled_buffer(build(_cfg(make_config, ["trama.vqvae_update_interval_episodes=3"]), make_cue_factory()), 3)
+    m = c.method
+    stepped = []
+    for episode in range(1, 8):
+        before = [p.detach().clone() for p in m.vqvae.parameters()]
+        _, _, rows = _update(c, episode)
+        stepped.append(any(not torch.equal(a, b) for a, b in zip(before, m.vqvae.parameters(), strict=True)))
+        assert schema.VQ_CODES_IN_USE in rows
+        # Every update reports the losses of the latest VQ-VAE step (none before the first one).
+        vq_keys = (schema.VQ_RECON, schema.VQ_VQ, schema.VQ_COMMIT, schema.VQ_COVERAGE)
+        assert all(k in rows for k in vq_keys) == any(stepped)
+        if stepped[-1]:
+            last_step = {k: rows[k] for k in vq_keys}
+        elif any(stepped):
+            assert {k: rows[k] for k in vq_keys} == last_step
+    assert stepped == [False, False, True, False, False, True, False]
+
+
+def test_target_f_g_follows_the_learner_target_copies(make_config, make_cue_factory):
+    c = _filled_buffer(build(_cfg(make_config), make_cue_factory()), rounds=6)  # target interval 20 episodes
+    m = c.method
+    m.cluster(c.buffer)
+    for episode in (5, 10, 21):
+        _update(c, episode)
+        same_agent = all(torch.equal(a, b) for a, b in zip(c.learner.agent.parameters(),
+                                                             c.learner.target_agent.parameters(), strict=True))
+        same_fg = all(torch.equal(a, b) for a, b in zip(m.class_repr.parameters(),
+                                                          m.target_class_repr.parameters(), strict=True))
+        assert same_agent == same_fg == (episode == 21)
+
+
+def test_adaptive_n_cl_masks_inactive_classes(make_config, make_cue_factory):
+    c = build(_cfg(make_config, ["trama.n_cl=2", "trama.adaptive_n_cl=true", "trama.n_cl_max=6"]), make_cue_factory())
+    assert c.method.k_max == 6 and c.method.n_cl == 2
+    episodes, _ = run_episodes(c.env, c.agent, c.method, epsilon=1.0, test=False, generator=c.explore_gen)
+    assert int(episodes.fields[CLASS_FIELD].max()) <= 1
+
+
+def test_test_metrics_and_eval_columns(make_config, make_cue_factory):
+    c = _filled_buffer(build(_cfg(make_config), make_cue_factory()), rounds=6)
+    m = c.method
+    episodes, _ = run_episodes(c.test_env, c.agent, m, epsilon=0.0, test=True, generator=c.explore_gen)
+    assert m.test_metrics(episodes) == {}  # no classifier yet: no accuracy to report
+    m.cluster(c.buffer)
+    metrics = m.test_metrics(episodes)
+    labels = m.label_with_classifier(m.encode(episodes))
+    cls0 = episodes.fields[CLASS_FIELD][:, 0].long()  # every episode acts at t = 0
+    assert metrics[schema.pred_acc_key(0)] == pytest.approx(float((cls0 == labels[:, None]).float().mean()))
+    cols = m.eval_columns(episodes)
+    assert set(cols) == set(schema.TRAMA_EVAL_COLUMNS)
+
+
+def test_majority_class_by_hand():
+    classes = torch.tensor([[[0, 1], [1, 1], [-1, -1]], [[2, 2], [0, 0], [0, 0]]])  # [B=2, T=3, A=2]
+    filled = torch.tensor([[True, True, False], [True, True, False]])
+    majority, share = majority_class(classes, filled, 3)
+    assert majority.tolist() == [1, 0] or majority.tolist() == [1, 2]  # episode 2 ties 2 vs 2
+    assert majority[0] == 1 and share[0] == pytest.approx(0.75) and share[1] == pytest.approx(0.5)
+    empty_major, empty_share = majority_class(classes, torch.zeros(2, 3, dtype=torch.bool), 3)
+    assert empty_major.tolist() == [-1, -1] and bool(torch.isnan(empty_share).all())
+
+
+def test_state_dict_round_trip(make_config, make_cue_factory):
+    cfg = _cfg(make_config)
+    c = _filled_buffer(build(cfg, make_cue_factory()), rounds=6)
+    c.method.cluster(c.buffer)
+    _update(c, 1)
+    state = c.method.state_dict()
+    fresh = build(cfg, make_cue_factory()).method
+    assert isinstance(fresh, TramaMethod)
+    fresh.load_state_dict(state)
+    again = fresh.state_dict()
+    for key in ("predictor", "class_repr", "target_class_repr", "vqvae"):
+        for name, tensor in state[key].items():
+            assert torch.equal(tensor, again[key][name]), (key, name)
+    assert torch.equal(state["clusterer"]["centroids"], again["clusterer"]["centroids"])
+    assert state["counters"] == again["counters"]
+    probe = torch.randn(7, 4)
+    assert torch.equal(c.method.classifier.predict(probe), fresh.classifier.predict(probe))
+
+
+def test_resume_continues_exactly(tmp_path, make_config, make_cue_factory):
+    """A TRAMA run stopped at a checkpoint and resumed writes the same metrics as an uninterrupted run."""
+    cfg = _cfg(make_config, ["trama.cluster_start_t_env=0", "trama.cluster_min_samples=24", "trama.cluster_interval_episodes=24"], t_max=700)
+    straight = RunFolder.create(tmp_path / "straight", cfg)
+    train(cfg, straight, make_cue_factory())
+    parted = RunFolder.create(tmp_path / "parted", cfg)
+    train(cfg, parted, make_cue_factory(), should_stop=lambda k: k.t_env >= 600)
+    train(cfg, parted, make_cue_factory(), resume=True)
+
+    def values(run):
+        return [(r["t_env"], r["key"], r["value"]) for r in read_metrics(run.metrics_path)
+                if not r["key"].startswith("charts/")]
+
+    a, b = values(straight), values(parted)
+    assert any(k == schema.CLUSTER_SILHOUETTE for _, k, _ in a)
+    assert a == b

@@ -1,0 +1,343 @@
+"""TRAMA as a `Method`: the value-factorisation learner plus the trajectory-class machinery (paper Alg. 1).
+
+What each hook does (B episodes, T transitions / T+1 state slots, A agents, F base input, K classes):
+- rollouts: pi_zeta runs first at every step; the class is sampled from its softmax (argmax at test),
+  g = f_g(one_hot(k)) [B, A, E] is the agent's extra input and k is stored per step ("class").
+- learner: the Q-networks are fed the *recorded* classes through f_g (online f_g carries TD gradients,
+  a target copy follows the learner's target schedule); pi_zeta is re-run over the batch for its
+  cross-entropy against the episode labels (weight lambda_zeta), in the RL optimiser.
+- VQ-VAE on the global state, its own Adam: loss every update (so vqvae/... rows average correctly),
+  an optimiser step every n_freq^vq episodes. Code-index sequences are written when an episode is
+  stored and refreshed (current encoder) whenever it is sampled.
+- every n_psi episodes: K-means of trajectory embeddings with centroid carry-over, labels written to
+  the buffer, classifier f_psi trained; f_psi labels sampled episodes that have no label yet.
+The true task ids reach only ARI/NMI; nothing an agent sees depends on them.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from typing import Any
+
+import torch
+from torch import nn
+
+from trama_cli import schema
+from trama_cli.config import Config
+from trama_cli.errors import UserError
+from trama_cli.learn.episodes import BufferField, Episodes
+from trama_cli.learn.methods import QMIX, QPLEX, EnvSpec, Method, RolloutContext
+from trama_cli.nets.agent import agent_input_dim
+from trama_cli.nets.trajectory_class import (
+    ClassPredictor,
+    ClassRepresentation,
+    mask_inactive_classes,
+    predictor_loss,
+    select_class,
+)
+from trama_cli.nets.vqvae import StateVQVAE, codes_in_use
+from trama_cli.trama.classifier import ClassifierTrainer
+from trama_cli.trama.clustering import ClusterResult, TrajectoryClusterer
+from trama_cli.trama.coverage import batch_coverage_weights
+from trama_cli.trama.embedding import trajectory_embedding
+
+CLASS_FIELD = "class"  # per step [T+1, A]: the class each agent acted on (-1 = not acting)
+CODES_FIELD = "codes"  # per step [T+1]: VQ code index of each state (-1 past the end)
+LABEL_FIELD = "label"  # per episode: trajectory class from the last clustering (-1 = none)
+
+
+def state_mask(batch: Episodes) -> torch.Tensor:
+    """Valid state slots [B, T+1]: t <= length (the final state of an episode is a real state)."""
+    return torch.arange(batch.state.shape[1])[None, :] <= batch.lengths[:, None]
+
+
+def recorded_classes(batch: Episodes) -> torch.Tensor:
+    """The classes the agents acted on [B, T+1, A] long, as the Q-networks see them in the learner.
+
+    The final state slot has no recorded class (the runner stops before acting there) and only feeds the
+    bootstrap, which is masked unless time-limit ends bootstrap; it repeats the episode's last class, as
+    do padded slots (masked everywhere)."""
+    classes = batch.fields[CLASS_FIELD].long()
+    b, _, a = classes.shape
+    last = (batch.lengths - 1).clamp(min=0)[:, None, None].expand(b, 1, a)
+    return torch.where(classes >= 0, classes, classes.gather(1, last)).clamp(min=0)
+
+
+class TramaMethod(Method):
+    """The TRAMA hooks; combined with QPLEX or QMIX (which supply build_mixer) by `build_trama`."""
+
+    name = "trama"
+
+    def __init__(self, cfg: Config, spec: EnvSpec, generator: torch.Generator) -> None:
+        super().__init__(cfg, spec, generator)
+        t = cfg.trama
+        self.tc = t
+        self.n_cl = t.resolved_n_cl(cfg.task)  # current number of classes (moves under --n-cl auto)
+        # Under adaptive n_cl the class networks are built for n_cl_max; inactive classes are masked.
+        self.k_max = t.n_cl_max if t.adaptive_n_cl else self.n_cl
+        if t.n_codes < self.k_max:
+            raise UserError(f"trama.n_codes ({t.n_codes}) must be >= the number of classes ({self.k_max})")
+        if t.n_codes > 32767:
+            raise UserError(f"trama.n_codes ({t.n_codes}) must be <= 32767 (codes are stored as int16)")
+        base_dim = agent_input_dim(spec.obs_dim, spec.n_actions, spec.n_agents)
+        self.predictor = ClassPredictor(base_dim, self.k_max, hidden_dim=t.predictor_hidden_dim)
+        self.class_repr = ClassRepresentation(
+            self.k_max, dim=t.class_repr_dim, mode=t.class_repr, frozen=t.class_repr_frozen
+        )
+        self.target_class_repr = copy.deepcopy(self.class_repr).requires_grad_(False)
+        self.extra_dim = self.class_repr.out_dim
+        self.vqvae = StateVQVAE(
+            spec.state_dim, latent_dim=t.latent_dim, n_codes=t.n_codes, hidden_dim=t.vqvae_hidden_dim
+        )
+        self.vq_optimiser = torch.optim.Adam(self.vqvae.parameters(), lr=t.vqvae_lr)
+        sub_seed = int(torch.randint(2**31 - 1, (1,), generator=generator))
+        self.clusterer = TrajectoryClusterer.from_config(t, self.n_cl, seed=sub_seed)
+        self.classifier = ClassifierTrainer.from_config(t, seed=sub_seed + 1)
+        self.last_vq_step_episode = 0
+        self.last_cluster_episode = 0
+        self.last_target_copy_episode = 0
+        self.ever_clustered = False
+        self.n_clusterings = 0
+        self.last_cluster: ClusterResult | None = None
+        self._last_predictor_loss = 0.0
+        self._last_vq_losses: dict[str, float] = {}  # losses of the latest VQ-VAE step (none before the first)
+
+    # --- networks, losses, buffer ----------------------------------------------------------------------
+    def rl_modules(self) -> list[nn.Module]:
+        return [self.predictor, self.class_repr]
+
+    def buffer_fields(self) -> dict[str, BufferField]:
+        a = self.spec.n_agents
+        return {
+            CLASS_FIELD: BufferField(shape=(a,), dtype=torch.int16, fill=-1, per_step=True),
+            CODES_FIELD: BufferField(shape=(), dtype=torch.int16, fill=-1, per_step=True),
+            LABEL_FIELD: BufferField(shape=(), dtype=torch.int16, fill=-1),
+        }
+
+    def learn_extra(self, batch: Episodes, inputs: torch.Tensor, target: bool) -> torch.Tensor | None:
+        classes = recorded_classes(batch)  # [B, T+1, A]
+        if target:
+            with torch.no_grad():
+                return self.target_class_repr(classes)
+        return self.class_repr(classes)  # [B, T+1, A, E]; TD gradients reach f_g unless frozen
+
+    def extra_loss(
+        self, batch: Episodes, inputs: torch.Tensor, mask: torch.Tensor
+    ) -> tuple[torch.Tensor | None, dict[str, float]]:
+        labels = batch.fields[LABEL_FIELD].long()
+        if not bool((labels >= 0).any()):
+            # No label yet (before the first clustering): the CE is zero, so skip pi_zeta's unroll.
+            self._last_predictor_loss = 0.0
+            return None, {}
+        logits, _ = self.predictor(inputs[:, :-1])  # [B, T, A, K]: one prediction per transition
+        logits = mask_inactive_classes(logits, self.n_cl)
+        ce = predictor_loss(logits, labels, mask, reduction=self.tc.predictor_loss_reduction)
+        self._last_predictor_loss = float(ce.detach())
+        # Reported as predictor/loss by after_update: learner metrics are prefixed with train/.
+        return self.tc.predictor_loss_coef * ce, {}
+
+    # --- rollouts ---------------------------------------------------------------------------------------
+    def rollout_begin(self, n_envs: int, test: bool) -> Any:
+        return self.predictor.initial_hidden(n_envs, self.spec.n_agents)
+
+    def rollout_step(
+        self, inputs: torch.Tensor, state: Any, ctx: RolloutContext
+    ) -> tuple[torch.Tensor | None, dict[str, torch.Tensor], Any]:
+        logits, h = self.predictor.step(inputs, state)  # [B, A, K], [B, A, H]
+        k = select_class(mask_inactive_classes(logits, self.n_cl), greedy=ctx.test, generator=self.generator)
+        return self.class_repr(k), {CLASS_FIELD: k}, h
+
+    # --- codes and labels -------------------------------------------------------------------------------
+    def encode(self, batch: Episodes) -> torch.Tensor:
+        """Code-index sequences [B, T+1] long of a batch with the current encoder (-1 past the end)."""
+        return self.vqvae.encode_codes(batch.state, state_mask(batch))
+
+    def embed(self, codes: torch.Tensor) -> torch.Tensor:
+        """Trajectory embeddings [M, d] from code sequences [M, T+1] with the current codebook."""
+        return trajectory_embedding(codes.long(), self.vqvae.codebook.detach(), self.tc.embedding)
+
+    def label_with_classifier(self, codes: torch.Tensor) -> torch.Tensor:
+        """f_psi's class [B] for code sequences [B, T+1]; -1 before the first clustering."""
+        return self.classifier.predict(self.embed(codes))
+
+    # --- loop hooks -------------------------------------------------------------------------------------
+    def on_episodes_stored(self, buffer: Any, slots: torch.Tensor, t_env: int, episode: int) -> dict[str, float]:
+        buffer.set_field(CODES_FIELD, slots, self.encode(buffer.gather(slots)))
+        due = self.tc.clustering_due(
+            episodes_since_clustering=episode - self.last_cluster_episode,
+            t_env=t_env,
+            n_sequences=len(buffer),
+            ever_clustered=self.ever_clustered,
+        )
+        if not due:
+            return {}
+        self.last_cluster_episode = episode  # reset even when the result is rejected (released code)
+        return self.cluster(buffer)
+
+    def cluster(self, buffer: Any) -> dict[str, float]:
+        """One clustering round over up to M stored sequences; returns its cluster/... rows."""
+        m = min(len(buffer), self.tc.cluster_max_samples)
+        slots = torch.randperm(len(buffer), generator=self.generator)[:m]
+        emb = self.embed(buffer.fields[CODES_FIELD][slots])
+        previous = buffer.fields[LABEL_FIELD][slots].long()
+        # Ground truth for ARI/NMI only: it goes to the clusterer's scoring, never to the buffer or agents.
+        result = self.clusterer.fit(emb, task_ids=buffer.task_ids[slots].long(), previous_labels=previous)
+        self.n_clusterings += 1
+        self.last_cluster = result
+        rows = {schema.CLUSTER_SILHOUETTE: result.silhouette, schema.CLUSTER_N_CL: float(result.n_cl)}
+        if result.preserved_ratio is not None:
+            rows[schema.CLUSTER_PRESERVED] = result.preserved_ratio
+        if result.ari is not None and result.nmi is not None:
+            rows[schema.CLUSTER_ARI], rows[schema.CLUSTER_NMI] = result.ari, result.nmi
+        if result.accepted:
+            buffer.set_field(LABEL_FIELD, slots, result.labels)
+            self.n_cl = result.n_cl
+            self.ever_clustered = True
+            rows[schema.CLUSTER_CLASSIFIER_LOSS] = self.classifier.fit(emb, result.labels, result.n_cl)
+        return rows
+
+    def before_update(self, batch: Episodes, t_env: int, episode: int) -> None:
+        codes = self.encode(batch)  # fresh sequences of the sampled episodes (written back in after_update)
+        batch.fields[CODES_FIELD] = codes
+        labels = batch.fields[LABEL_FIELD].long()
+        # A label from an earlier, larger n_cl (adaptive) no longer names a class: relabel it.
+        labels = torch.where(labels < self.n_cl, labels, torch.full_like(labels, -1))
+        if self.classifier.trained:
+            labels = self.classifier.label_batch(labels, codes, self.vqvae.codebook, embedding=self.tc.embedding)
+        batch.fields[LABEL_FIELD] = labels
+
+    def after_update(self, batch: Episodes, t_env: int, episode: int, buffer: Any) -> dict[str, float]:
+        codes = batch.fields[CODES_FIELD]
+        if batch.slots is not None:
+            buffer.set_field(CODES_FIELD, batch.slots, codes)
+        rows = self._vqvae_update(batch, t_env, episode)
+        rows[schema.VQ_CODES_IN_USE] = float(codes_in_use(codes))
+        rows[schema.PREDICTOR_LOSS] = self._last_predictor_loss
+        # f_g is part of the Q-network: its target copy follows the learner's rule (same `episode`, same
+        # interval, same start), so both targets are copied at the same updates.
+        if episode - self.last_target_copy_episode >= self.cfg.learner.target_update_interval_episodes:
+            self.target_class_repr.load_state_dict(self.class_repr.state_dict())
+            self.last_target_copy_episode = episode
+        return rows
+
+    def _vqvae_update(self, batch: Episodes, t_env: int, episode: int) -> dict[str, float]:
+        """A VQ-VAE optimiser step when due. The loss is computed only then (it is the costliest TRAMA extra
+        after pi_zeta); every update reports the losses of the latest step, so the vqvae/... means stay
+        those of the trained model rather than being diluted by updates without a step."""
+        t = self.tc
+        if t.vqvae_step_due(episodes_since_step=episode - self.last_vq_step_episode, t_env=t_env):
+            labels = batch.fields[LABEL_FIELD].long()
+            weights = batch_coverage_weights(
+                labels, batch.state.shape[1], n_codes=t.n_codes, n_cl=self.n_cl, index=t.coverage_index,
+                range_end=t.jtk_range, unlabelled=t.unlabelled_coverage, generator=self.generator,
+            )  # [B, T+1, C]
+            loss, _ = self.vqvae.loss(
+                batch.state, state_mask(batch), weights, vq_coef=t.vq_coef, commit_coef=t.commit_coef,
+                coverage_coef=t.coverage_coef, reduction=t.vqvae_loss_reduction,
+            )
+            self.vq_optimiser.zero_grad(set_to_none=True)
+            loss.total.backward()
+            self.vq_optimiser.step()
+            self.last_vq_step_episode = episode
+            self._last_vq_losses = {
+                schema.VQ_RECON: float(loss.recon.detach()),
+                schema.VQ_VQ: float(loss.vq.detach()),
+                schema.VQ_COMMIT: float(loss.commit.detach()),
+                schema.VQ_COVERAGE: float(loss.coverage.detach()),
+            }
+        return dict(self._last_vq_losses)
+
+    # --- test runs and evaluation -----------------------------------------------------------------------
+    def test_metrics(self, episodes: Episodes) -> dict[str, float]:
+        """Predictor accuracy at t_episode 0/10/20/30: share of acting agents whose (argmax) class is the
+        class f_psi gives the whole test episode. Nothing before the first clustering."""
+        if not self.classifier.trained:
+            return {}
+        labels = self.label_with_classifier(self.encode(episodes))  # [B]
+        classes = episodes.fields[CLASS_FIELD][:, : episodes.max_t].long()  # [B, T, A]
+        hit = (classes == labels[:, None, None]).float()
+        valid = episodes.filled[..., None].expand_as(hit).float()
+        out = {}
+        for t_ep in schema.PRED_ACC_TIMESTEPS:
+            if t_ep < episodes.max_t and float(valid[:, t_ep].sum()) > 0:
+                out[schema.pred_acc_key(t_ep)] = float((hit[:, t_ep] * valid[:, t_ep]).sum() / valid[:, t_ep].sum())
+        return out
+
+    def eval_columns(self, episodes: Episodes) -> dict[str, torch.Tensor]:
+        majority, confidence = majority_class(episodes.fields[CLASS_FIELD][:, : episodes.max_t], episodes.filled, self.k_max)
+        return {"pred_majority_class": majority.double(), "pred_confidence": confidence}
+
+    # --- checkpoints ------------------------------------------------------------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        state = super().state_dict()
+        state.update(
+            predictor=self.predictor.state_dict(),
+            class_repr=self.class_repr.state_dict(),
+            target_class_repr=self.target_class_repr.state_dict(),
+            vqvae=self.vqvae.state_dict(),
+            vq_optimiser=self.vq_optimiser.state_dict(),
+            clusterer=self.clusterer.state_dict(),
+            classifier=self.classifier.state_dict(),
+            counters={
+                "n_cl": self.n_cl,
+                "last_vq_step_episode": self.last_vq_step_episode,
+                "last_cluster_episode": self.last_cluster_episode,
+                "last_target_copy_episode": self.last_target_copy_episode,
+                "ever_clustered": self.ever_clustered,
+                "n_clusterings": self.n_clusterings,
+            },
+        )
+        return state
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        super().load_state_dict(state)
+        self.predictor.load_state_dict(state["predictor"])
+        self.class_repr.load_state_dict(state["class_repr"])
+        self.target_class_repr.load_state_dict(state["target_class_repr"])
+        self.vqvae.load_state_dict(state["vqvae"])
+        self.vq_optimiser.load_state_dict(state["vq_optimiser"])
+        self.clusterer.load_state_dict(state["clusterer"])
+        self.classifier.load_state_dict(state["classifier"])
+        c = state["counters"]
+        self.n_cl = int(c["n_cl"])
+        self.last_vq_step_episode = int(c["last_vq_step_episode"])
+        self.last_cluster_episode = int(c["last_cluster_episode"])
+        self.last_target_copy_episode = int(c["last_target_copy_episode"])
+        self.ever_clustered = bool(c["ever_clustered"])
+        self.n_clusterings = int(c["n_clusterings"])
+
+
+def majority_class(classes: torch.Tensor, filled: torch.Tensor, n_classes: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """The agents' majority predicted class per episode and its share of valid (t, agent) predictions.
+
+    classes [B, T, A] (class per agent and step, -1 = none), filled [B, T] -> (class [B] long, -1 for an
+    empty episode; share [B] float, NaN for an empty episode)."""
+    b = classes.shape[0]
+    valid = filled[..., None].expand_as(classes) & (classes >= 0)  # [B, T, A]
+    counts = torch.zeros(b, n_classes, dtype=torch.float64)
+    counts.scatter_add_(1, classes.long().clamp(min=0).reshape(b, -1), valid.reshape(b, -1).double())
+    total = counts.sum(1)
+    majority = torch.where(total > 0, counts.argmax(1), torch.full((b,), -1))
+    share = torch.where(total > 0, counts.max(1).values / total.clamp(min=1), torch.full((b,), math.nan, dtype=torch.float64))
+    return majority, share
+
+
+class TramaQPLEX(TramaMethod, QPLEX):
+    """TRAMA on the QPLEX mixer (paper default)."""
+
+    name = "trama"
+
+
+class TramaQMIX(TramaMethod, QMIX):
+    """TRAMA on the QMIX mixer (`--mixer qmix`)."""
+
+    name = "trama"
+
+
+TRAMA_MIXERS: dict[str, type[TramaMethod]] = {"qplex": TramaQPLEX, "qmix": TramaQMIX}
+
+
+def build_trama(cfg: Config, spec: EnvSpec, generator: torch.Generator) -> TramaMethod:
+    """METHODS["trama"]: the TRAMA method on cfg.trama.mixer."""
+    return TRAMA_MIXERS[cfg.trama.mixer](cfg, spec, generator)

@@ -1,0 +1,237 @@
+"""What `trama cluster` computes and writes: greedy episodes of a TRAMA run, embedded and clustered.
+
+Under RUN_DIR/clusters/<name>/ (written to a temporary folder, then renamed, so a failure leaves nothing):
+    assignments.csv  one row per episode: episode, task_id, task_label, label (K-means class),
+                     classifier_label (f_psi), pred_majority_class, pred_confidence (the agents' majority
+                     predicted class and its share), length, return, won
+    centroids.csv    class, then the d centroid coordinates
+    summary.json     silhouette, ARI, NMI (against the true task ids), n_cl, init, episodes, checkpoint, ...
+    embedding.png    like the paper's Figure 4: PCA of the per-step latents x, coloured by timestep and by
+                     the episode's class, codebook vectors in grey
+K-means starts from the run's own last centroids when --n-cl is the run's n_cl (so class k means what it
+meant in training and can be compared with the agents' predictions); otherwise k-means++ (n_init 10).
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+import os
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import torch
+
+from trama_cli.errors import UserError
+from trama_cli.learn.evaluate import MAX_ENVS_PER_ROUND
+from trama_cli.learn.loop import (
+    EnvFactory,
+    build_agent_and_method,
+    check_compatible,
+    default_env_factory,
+    derive_seed,
+    load_model_state,
+)
+from trama_cli.learn.methods import EnvSpec
+from trama_cli.learn.runner import run_episodes
+from trama_cli.learn.trama_method import CLASS_FIELD, TramaMethod, majority_class, state_mask
+from trama_cli.runs import RunFolder, atomic_write_text, load_checkpoint_file
+from trama_cli.trama.clustering import TrajectoryClusterer
+
+ASSIGNMENT_COLUMNS = [
+    "episode", "task_id", "task_label", "label", "classifier_label", "pred_majority_class", "pred_confidence",
+    "length", "return", "won",
+]
+
+
+@dataclass
+class ClusterReport:
+    assignments: pd.DataFrame  # ASSIGNMENT_COLUMNS, one row per episode
+    centroids: np.ndarray  # [n_cl, d]
+    summary: dict[str, Any]
+    latents: np.ndarray  # [P, d] encoder outputs x of every valid state of every episode
+    latent_t: np.ndarray  # [P] timestep of each latent
+    latent_episode: np.ndarray  # [P] episode index of each latent
+    codebook: np.ndarray  # [C, d]
+
+
+def report_name(checkpoint_dir: Path, episodes: int, n_cl: int, seed: int) -> str:
+    return f"{checkpoint_dir.name}_ep{episodes}_k{n_cl}_seed{seed}"
+
+
+def check_request(run_dir: Path, episodes: int, n_cl: int | None) -> RunFolder:
+    """Validate before any work: a TRAMA run folder, enough episodes for the classes."""
+    run = RunFolder.open(Path(run_dir))
+    cfg = run.load_config()
+    if cfg.method != "trama":
+        raise UserError(f"{run_dir} is a {cfg.method!r} run; `trama cluster` needs a run trained with --method trama")
+    if n_cl is not None and n_cl < 2:
+        raise UserError(f"--n-cl must be >= 2 (got {n_cl})")
+    k = n_cl if n_cl is not None else 2
+    if episodes <= k:
+        raise UserError(f"--episodes ({episodes}) must exceed the number of classes ({k}); e.g. --episodes 64")
+    return run
+
+
+def cluster_run(
+    run_dir: Path,
+    *,
+    checkpoint: str = "latest",
+    episodes: int = 64,
+    n_cl: int | None = None,
+    seed: int = 0,
+    env_factory: EnvFactory | None = None,
+) -> tuple[ClusterReport, str]:
+    """Run `episodes` greedy episodes with the run's model, embed and cluster them; returns (report, name)."""
+    run = check_request(run_dir, episodes, n_cl)
+    cfg = run.load_config()
+    path = run.resolve_checkpoint(checkpoint)
+    state = load_checkpoint_file(path / "state.pt")
+    n_envs = min(episodes, MAX_ENVS_PER_ROUND)
+    env = (env_factory or default_env_factory(cfg.env.backend))(cfg.task, n_envs, derive_seed(seed, "eval"))
+    spec = EnvSpec.from_env_info(env.env_info)
+    check_compatible(state, cfg.method, spec, str(path))
+    agent, method, learner = build_agent_and_method(cfg, spec)
+    load_model_state(learner, method, state, str(path))
+    assert isinstance(method, TramaMethod)
+    k = n_cl if n_cl is not None else method.n_cl
+    if episodes <= k:
+        raise UserError(f"--episodes ({episodes}) must exceed the number of classes ({k}); e.g. --episodes 64")
+
+    generator = torch.Generator().manual_seed(derive_seed(seed, "explore"))
+    rows: list[dict[str, Any]] = []
+    codes_list, lat, lat_t, lat_ep = [], [], [], []
+    labels_txt = list(env.task_labels)
+    while len(rows) < episodes:
+        batch, stats = run_episodes(
+            env, agent, method, epsilon=0.0, test=True, generator=generator,
+            timeout_is_terminal=cfg.learner.timeout_is_terminal,
+        )
+        take = min(batch.batch_size, episodes - len(rows))
+        codes = method.encode(batch)[:take]  # [b, T+1]
+        mask = state_mask(batch)[:take]
+        with torch.no_grad():
+            x = method.vqvae.encoder(batch.state[:take])  # [b, T+1, d]
+        steps = torch.arange(mask.shape[1])[None].expand_as(mask)
+        first = len(rows)
+        lat.append(x[mask].numpy())
+        lat_t.append(steps[mask].numpy())
+        lat_ep.append((torch.arange(take)[:, None].expand_as(mask) + first)[mask].numpy())
+        majority, share = majority_class(batch.fields[CLASS_FIELD][:take, : batch.max_t], batch.filled[:take], method.k_max)
+        classifier = method.label_with_classifier(codes)
+        for i in range(take):
+            tid = int(stats.task_ids[i])
+            rows.append({
+                "episode": first + i, "task_id": tid,
+                "task_label": labels_txt[tid] if 0 <= tid < len(labels_txt) else str(tid),
+                "classifier_label": int(classifier[i]), "pred_majority_class": int(majority[i]),
+                "pred_confidence": float(share[i]), "length": int(stats.lengths[i]),
+                "return": float(stats.returns[i]), "won": int(stats.won[i]),
+            })
+        # Sequences of different rounds differ in length; pad to a common T+1 with PAD_CODE.
+        codes_list.append(codes)
+    width = max(c.shape[1] for c in codes_list)
+    all_codes = torch.cat([torch.nn.functional.pad(c, (0, width - c.shape[1]), value=-1) for c in codes_list])
+    emb = method.embed(all_codes)  # [N, d]
+
+    clusterer, init = _clusterer(method, k, seed)
+    task_ids = torch.tensor([r["task_id"] for r in rows])
+    result = clusterer.fit(emb, task_ids=task_ids)
+    frame = pd.DataFrame(rows)
+    frame["label"] = result.labels.numpy()
+    frame = frame[ASSIGNMENT_COLUMNS]
+    agree = float((frame["label"] == frame["pred_majority_class"]).mean())
+    summary = {
+        "silhouette": _finite(result.silhouette),
+        "ari": result.ari,
+        "nmi": result.nmi,
+        "n_cl": result.n_cl,
+        "init": init,
+        "episodes": episodes,
+        "seed": seed,
+        "checkpoint": path.name,
+        "task": cfg.task,
+        "embedding": cfg.trama.embedding,
+        "prediction_agreement": agree,  # share of episodes whose agents' majority class is the K-means class
+        "classifier_agreement": float((frame["label"] == frame["classifier_label"]).mean()),
+    }
+    report = ClusterReport(
+        assignments=frame, centroids=result.centroids.numpy(), summary=summary,
+        latents=np.concatenate(lat), latent_t=np.concatenate(lat_t), latent_episode=np.concatenate(lat_ep),
+        codebook=method.vqvae.codebook.detach().numpy(),
+    )
+    return report, report_name(path, episodes, result.n_cl, seed)
+
+
+def _clusterer(method: TramaMethod, k: int, seed: int) -> tuple[TrajectoryClusterer, str]:
+    trained = method.clusterer
+    if trained.centroids is not None and trained.n_cl == k:
+        c = copy.deepcopy(trained)
+        c.adaptive, c.carry_over = False, True  # one run from the trained centroids: labels keep their meaning
+        return c, "trained_centroids"
+    return TrajectoryClusterer(k, seed=seed, carry_over=False, n_init_first=10), "kmeans++"
+
+
+def _finite(v: float) -> float | None:
+    return None if v is None or math.isnan(v) else float(v)
+
+
+def write_report(run_dir: Path, report: ClusterReport, name: str) -> Path:
+    """Write the report to RUN_DIR/clusters/<name>/ atomically (replacing an older one); returns the folder."""
+    root = Path(run_dir) / "clusters"
+    root.mkdir(exist_ok=True)
+    final, tmp, old = root / name, root / f".{name}.tmp", root / f".{name}.old"
+    for p in (tmp, old):
+        if p.exists():
+            shutil.rmtree(p)
+    tmp.mkdir()
+    atomic_write_text(tmp / "assignments.csv", report.assignments.to_csv(index=False))
+    d = report.centroids.shape[1]
+    cents = pd.DataFrame(report.centroids, columns=[f"c{i}" for i in range(d)])
+    cents.insert(0, "class", range(len(cents)))
+    atomic_write_text(tmp / "centroids.csv", cents.to_csv(index=False))
+    atomic_write_text(tmp / "summary.json", json.dumps(report.summary, indent=2) + "\n")
+    plot_embedding(report, tmp / "embedding.png")
+    if final.exists():
+        os.replace(final, old)
+    os.replace(tmp, final)
+    if old.exists():
+        shutil.rmtree(old)
+    return final
+
+
+def plot_embedding(report: ClusterReport, path: Path) -> None:
+    """Paper Figure 4 style: PCA (fitted on latents + codebook) coloured by timestep and by class."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from sklearn.decomposition import PCA
+
+    pca = PCA(n_components=2, random_state=0).fit(np.concatenate([report.latents, report.codebook]))
+    z, cb = pca.transform(report.latents), pca.transform(report.codebook)
+    labels = report.assignments["label"].to_numpy()[report.latent_episode]
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.8), constrained_layout=True)
+    for ax in axes:
+        ax.scatter(cb[:, 0], cb[:, 1], s=14, c="0.6", alpha=0.6, label="codebook vectors")
+        ax.set_xlabel("PC 1")
+        ax.set_ylabel("PC 2")
+    sc = axes[0].scatter(z[:, 0], z[:, 1], s=4, c=report.latent_t, cmap="rainbow")
+    fig.colorbar(sc, ax=axes[0], label="timestep")
+    axes[0].set_title("latent x of each state, by timestep")
+    cmap = plt.get_cmap("tab10")
+    for k in np.unique(labels):
+        sel = labels == k
+        axes[1].scatter(z[sel, 0], z[sel, 1], s=4, color=cmap(int(k) % 10), label=f"class {k}")
+    s = report.summary
+    ari = "n/a" if s["ari"] is None else f"{s['ari']:.2f}"
+    axes[1].set_title(f"by trajectory class (n_cl={s['n_cl']}, ARI vs task {ari})")
+    axes[1].legend(markerscale=3, fontsize=8, loc="best")
+    fig.suptitle(f"{s['task']} — checkpoint {s['checkpoint']}, {s['episodes']} greedy episodes (simulator)")
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
