@@ -114,6 +114,70 @@ def predictor_update_cost(batch: int = 32, T: int = 71, n_agents: int = 5, input
     return median_seconds(step, 10)
 
 
+class _NoBuffer:
+    """Stands in for the replay buffer in after_update (the benchmark has no buffer to write codes to)."""
+
+    def set_field(self, *args: object) -> None:
+        return None
+
+
+def update_costs(T: int = 100, updates: int = 20, batch: int = 32) -> dict[str, float]:
+    """ms per learner update, QPLEX vs TRAMA (QPLEX mixer) at batch 32 x T x 5 agents, protoss 5v5 shapes.
+
+    A TRAMA update is everything the loop runs per update: before_update (fresh codes, f_psi labels), the
+    learner step (with f_g inputs and 0.1 x pi_zeta's CE) and after_update (VQ-VAE step every 10 episodes,
+    i.e. every 10th update). Means over `updates` consecutive updates (a multiple of 10, so VQ-VAE steps are
+    counted at their real rate), QPLEX and TRAMA interleaved so load changes hit both alike. "unlabelled" =
+    before the first clustering (no labels: pi_zeta's CE, and its unroll, are skipped)."""
+    from trama_cli.config import Config
+    from trama_cli.learn.episodes import Episodes
+    from trama_cli.learn.learner import QLearner
+    from trama_cli.learn.methods import QPLEX, EnvSpec
+    from trama_cli.learn.trama_method import CLASS_FIELD, LABEL_FIELD, build_trama
+    from trama_cli.nets.agent import RNNAgent, agent_input_dim
+
+    spec = EnvSpec(n_agents=5, n_actions=11, obs_dim=92, state_dim=130, episode_limit=200, unit_dim=8)
+    g = torch.Generator().manual_seed(0)
+    avail = torch.rand(batch, T + 1, 5, 11, generator=g) > 0.3
+    avail[..., 0] = True
+    data = Episodes(
+        obs=torch.rand(batch, T + 1, 5, 92, generator=g), state=torch.rand(batch, T + 1, 130, generator=g),
+        avail=avail, actions=torch.randint(0, 11, (batch, T, 5), generator=g), reward=torch.rand(batch, T, generator=g),
+        terminated=torch.zeros(batch, T, dtype=torch.bool), filled=torch.ones(batch, T, dtype=torch.bool),
+        lengths=torch.full((batch,), T), task_ids=torch.zeros(batch, dtype=torch.long),
+    )
+    classes = torch.randint(0, 4, (batch, T + 1, 5), generator=g)
+
+    def make(method: str) -> tuple[object, QLearner]:
+        torch.manual_seed(0)
+        cfg = Config(task="surcomb4", method=method)
+        m = build_trama(cfg, spec, torch.Generator().manual_seed(0)) if method == "trama" else QPLEX(cfg, spec, g)
+        agent = RNNAgent(agent_input_dim(92, 11, 5, m.extra_dim), 11)
+        return m, QLearner(agent, m.build_mixer(), m, cfg.learner)
+
+    qplex, q_learner = make("qplex")
+    trama, t_learner = make("trama")
+    times: dict[str, list[float]] = {"qplex": [], "trama": [], "trama_unlabelled": []}
+    for i in range(-2, updates):  # two warm-up rounds
+        for case in times:
+            labels = torch.randint(0, 4, (batch,), generator=g) if case == "trama" else torch.full((batch,), -1)
+            data.fields = {CLASS_FIELD: classes, LABEL_FIELD: labels}
+            episode = 10 + i
+            t0 = time.perf_counter()
+            if case == "qplex":
+                q_learner.update(data, episode)
+            else:
+                trama.before_update(data, 0, episode)
+                t_learner.update(data, episode)
+                trama.after_update(data, 0, episode, _NoBuffer())
+            if i >= 0:
+                times[case].append(time.perf_counter() - t0)
+    out = {case: 1000 * statistics.fmean(v) for case, v in times.items()}
+    out["ratio_trama_vs_qplex"] = out["trama"] / out["qplex"]
+    out["ratio_unlabelled_vs_qplex"] = out["trama_unlabelled"] / out["qplex"]
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
     parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads")

@@ -109,3 +109,16 @@ def test_enemy_focuses_its_first_target_and_ground_units_never_target_air():
     env.s.pos[0, 2] = torch.tensor([20.5, 10.0])  # the other marine now stands next to it
     env.step(act(env, STOP, STOP, STOP))
     assert env.s.order_target[0, 3].item() == 1  # keeps focusing until that ally dies
+
+
+@pytest.mark.parametrize("ticks", [1, 2, 4])
+def test_fewer_ticks_per_step_cover_the_same_eight_game_loops(ticks):
+    units = [ally("stalker", 10.0, 10.0, shield=0.0), enemy("zealot", 30.0, 30.0)]
+    env = build("surcomb4", units, ticks_per_step=ticks)
+    ref = build("surcomb4", units)
+    for e in (env, ref):
+        for _ in range(3):
+            e.step(act(e, NORTH))
+    assert env.s.pos[0, 0].tolist() == pytest.approx(ref.s.pos[0, 0].tolist(), abs=1e-4)
+    # The chasing enemy re-aims once per tick, so its path differs slightly.
+    assert env.s.pos[0, 1].tolist() == pytest.approx(ref.s.pos[0, 1].tolist(), abs=0.1)

@@ -105,8 +105,9 @@ def test_invariants_under_random_play(seed, name):
         assert torch.equal(av[..., 0], dead) and torch.equal(av[..., 1], ~dead)
         # Attack bits are exactly "alive target within shoot range" recomputed from positions.
         d = (s.pos[:, :a, None] - s.pos[:, None, a:]).norm(dim=-1)
-        expect = s.alive[:, None, a:] & (d <= env.shoot[:, :a, None] + 1e-5) & ~dead[..., None]
-        fighters = ~t.healer[:, :a]
+        expect = s.alive[:, None, a:] & (d <= env.shoot[:, :a, None]) & ~dead[..., None]
+        clear = (d - env.shoot[:, :a, None]).abs() > 1e-4  # skip float ties at the range boundary
+        fighters = (~t.healer[:, :a])[..., None] & clear
         assert torch.equal(av[..., 6:6 + env.task.n_enemies][fighters], expect[fighters])
         if env.s.terminated.any():
             env.reset(env.s.terminated)

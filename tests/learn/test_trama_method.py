@@ -280,3 +280,16 @@ def test_resume_continues_exactly(tmp_path, make_config, make_cue_factory):
     a, b = values(straight), values(parted)
     assert any(k == schema.CLUSTER_SILHOUETTE for _, k, _ in a)
     assert a == b
+
+
+def test_recorded_classes_repeat_the_last_class_after_the_end():
+    from trama_cli.learn.episodes import Episodes
+    from trama_cli.learn.trama_method import recorded_classes
+
+    cls = torch.tensor([[[0, 1], [2, 2], [-1, -1], [-1, -1]], [[1, 0], [-1, -1], [-1, -1], [-1, -1]]])  # [2, T+1=4, 2]
+    z = torch.zeros(2, 4)
+    batch = Episodes(obs=z[..., None, None], state=z[..., None], avail=z[..., None, None].bool(),
+                     actions=torch.zeros(2, 3, 2, dtype=torch.long), reward=z[:, :3], terminated=z[:, :3].bool(),
+                     filled=z[:, :3].bool(), lengths=torch.tensor([2, 1]), task_ids=torch.zeros(2, dtype=torch.long),
+                     fields={CLASS_FIELD: cls})
+    assert recorded_classes(batch).tolist() == [[[0, 1], [2, 2], [2, 2], [2, 2]], [[1, 0], [1, 0], [1, 0], [1, 0]]]

@@ -122,3 +122,36 @@ def test_adaptive_start_must_lie_in_bounds_and_epsilon_table() -> None:
 def test_config_round_trips_through_a_plain_dict() -> None:
     cfg = TramaConfig(n_cl=6, embedding="mean", classifier_batch_size=32).with_ablations(["jt"])
     assert TramaConfig(**dataclasses.asdict(cfg)) == cfg
+
+
+def test_cli_options_set_fields_and_label() -> None:
+    from trama_cli.trama.config import TramaConfig, run_label, with_cli_options
+
+    base = TramaConfig()
+    assert run_label(base) == "trama"
+    cfg = with_cli_options(base, mixer="qmix", n_cl="6", ablation="jt,no-init")
+    assert (cfg.mixer, cfg.n_cl, cfg.adaptive_n_cl) == ("qmix", 6, False)
+    assert not cfg.centroid_carry_over and cfg.coverage_index == "jt" and cfg.class_repr == "mlp"
+    assert run_label(cfg) == "trama-qmix+no-init+jt"  # ABLATIONS order, whatever order was typed
+    auto = with_cli_options(base, n_cl="auto", ablation="one-hot")
+    assert auto.n_cl is None and auto.adaptive_n_cl and auto.class_repr == "one_hot"
+    assert run_label(auto) == "trama+one-hot"
+    assert with_cli_options(base) == base
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"mixer": "vdn"}, "--mixer must be one of qplex, qmix"),
+        ({"n_cl": "1"}, "--n-cl must be an integer >= 2 or 'auto'"),
+        ({"n_cl": "four"}, "--n-cl must be an integer >= 2 or 'auto'"),
+        ({"ablation": "no-init,bogus"}, "unknown ablation 'bogus'"),
+        ({"ablation": ","}, "unknown ablation"),
+    ],
+)
+def test_cli_options_reject_bad_values(kwargs, message) -> None:
+    from trama_cli.errors import UserError
+    from trama_cli.trama.config import TramaConfig, with_cli_options
+
+    with pytest.raises(UserError, match=message):
+        with_cli_options(TramaConfig(), **kwargs)

@@ -271,3 +271,44 @@ class TramaConfig:
 def trama_field_names() -> list[str]:
     """Every TramaConfig field, in declaration order."""
     return [f.name for f in fields(TramaConfig)]
+
+
+def parse_n_cl(text: str) -> tuple[int | None, bool]:
+    """`--n-cl K|auto` -> (n_cl, adaptive): "auto" starts from the task's paper value and adapts."""
+    value = text.strip().lower()
+    if value == "auto":
+        return None, True
+    if not value.isdigit() or int(value) < 2:
+        raise UserError(f"--n-cl must be an integer >= 2 or 'auto' (got {text!r})")
+    return int(value), False
+
+
+def parse_ablations(text: str) -> tuple[str, ...]:
+    """`--ablation no-init,jt` -> ("no-init", "jt"); unknown names fail listing the valid ones."""
+    names = tuple(dict.fromkeys(n.strip().lower() for n in text.split(",") if n.strip()))
+    unknown = [n for n in names if n not in ABLATIONS]
+    if not names or unknown:
+        raise UserError(f"unknown ablation {(unknown or [text])[0]!r}; valid (comma-separated): {', '.join(ABLATIONS)}")
+    return names
+
+
+def with_cli_options(
+    cfg: TramaConfig, *, mixer: str | None = None, n_cl: str | None = None, ablation: str | None = None
+) -> TramaConfig:
+    """The TRAMA section after `--mixer`, `--n-cl` and `--ablation` (each None = not given)."""
+    changes: dict[str, object] = {}
+    if mixer is not None:
+        if mixer.lower() not in _CHOICES["mixer"]:
+            raise UserError(f"--mixer must be one of {', '.join(_CHOICES['mixer'])} (got {mixer!r})")
+        changes["mixer"] = mixer.lower()
+    if n_cl is not None:
+        changes["n_cl"], changes["adaptive_n_cl"] = parse_n_cl(n_cl)
+    out = replace(cfg, **changes)
+    return out.with_ablations(parse_ablations(ablation)) if ablation is not None else out
+
+
+def run_label(cfg: TramaConfig) -> str:
+    """Display label of a TRAMA run: "trama", plus "-qmix" for the QMIX mixer and "+<ablation>" for each
+    ablation the config amounts to (ABLATIONS order), e.g. "trama+no-init+jt"."""
+    mixer = "" if cfg.mixer == "qplex" else f"-{cfg.mixer}"
+    return "trama" + mixer + "".join(f"+{name}" for name in cfg.ablation_names())

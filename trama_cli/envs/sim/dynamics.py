@@ -110,6 +110,7 @@ class Plan:
     heal_ok: torch.Tensor  # bool: a medivac ordered onto a bio unit
     splash: torch.Tensor  # bool
     any_splash: bool
+    any_burst: bool  # a baneling is among the splash units
     any_heal: bool
 
 
@@ -127,31 +128,39 @@ def plan(s: SimState, st: UnitTable, dt: float) -> Plan:
                 tgt2=tgt[..., None].expand(-1, -1, 2), reach=reach + REACH_TOLERANCE,
                 stop_at=torch.where(is_move, 0.0, reach), can_fire=can_fire.float(), speed=st.speed_per_loop * dt,
                 damage=per_hit * st.hits * direct, hits=st.hits * direct, heal_ok=heal_ok, splash=splash,
-                any_splash=bool(splash.any()), any_heal=bool(heal_ok.any()))
+                any_splash=bool(splash.any()), any_burst=bool((splash & (st.splash == 2)).any()),
+                any_heal=bool(heal_ok.any()))
 
 
 def _splash(s: SimState, st: UnitTable, fire: torch.Tensor, n_agents: int, raw: torch.Tensor,
-            hits: torch.Tensor) -> None:
-    """Add colossus-line and baneling-burst hits of the firing splash units to raw/hits (sparse, [K, U])."""
-    b, a = fire.nonzero(as_tuple=True)
+            hits: torch.Tensor, bursts: bool) -> None:
+    """Add colossus-line and baneling-burst hits of the firing splash units to raw/hits (sparse, [K, U]).
+
+    Both splash weapons deal base + bonus-vs-light (neither has an armored bonus) to enemy ground units.
+    """
+    b, a = fire.nonzero(as_tuple=True)  # the K firing splash units
+    k = torch.arange(len(b), device=b.device)
     t = s.order_target[b, a]
-    team = torch.arange(s.pos.shape[1], device=b.device) >= n_agents  # [U] True for enemies
-    victims = (team[None, :] != (a >= n_agents)[:, None]) & s.alive[b] & ~st.air[b]  # enemy ground units
-    pos_b = s.pos[b]  # [K, U, 2]
-    centre = pos_b[torch.arange(len(b), device=b.device), t]  # [K, 2] the target
-    shot = centre - s.pos[b, a]
-    perp = torch.stack([-shot[:, 1], shot[:, 0]], -1) / torch.hypot(shot[:, 0], shot[:, 1]).clamp(min=1e-6)[:, None]
-    rel = pos_b - centre[:, None, :]  # [K, U, 2] target -> victim
-    along = (rel * perp[:, None, :]).sum(-1).clamp(-U.COLOSSUS_LINE_HALF_LENGTH, U.COLOSSUS_LINE_HALF_LENGTH)
-    off = (rel - along[..., None] * perp[:, None, :]).norm(dim=-1)
-    on_line = off <= st.radius[b] + U.COLOSSUS_LINE_HALF_WIDTH
-    from_self = (pos_b - s.pos[b, a][:, None, :]).norm(dim=-1)
-    in_burst = from_self <= U.BANELING_BURST_RADIUS + st.radius[b]
-    hit = victims & torch.where((st.splash[b, a] == 1)[:, None], on_line, in_burst)
-    hit[torch.arange(len(b), device=b.device), t] = True  # the target itself is always hit
-    per_hit = st.damage[b, a][:, None] + st.bonus_light[b, a][:, None] * st.light[b] \
-        + st.bonus_armored[b, a][:, None] * st.armored[b]
+    n_units = s.pos.shape[1]
+    is_enemy = torch.arange(n_units, device=b.device) >= n_agents
+    victims = (is_enemy != (a >= n_agents)[:, None]) & (s.alive & ~st.air)[b]  # [K, U] enemy ground units
+    x, y = s.pos[b, :, 0], s.pos[b, :, 1]  # [K, U]
+    cx, cy = x[k, t], y[k, t]  # the target
+    ox, oy = x[k, a], y[k, a]  # the attacker
+    sx, sy = cx - ox, cy - oy
+    length = torch.hypot(sx, sy).clamp(min=1e-6)
+    px, py = (-sy / length)[:, None], (sx / length)[:, None]  # unit vector across the shot
+    rx, ry = x - cx[:, None], y - cy[:, None]
+    along = (rx * px + ry * py).clamp(-U.COLOSSUS_LINE_HALF_LENGTH, U.COLOSSUS_LINE_HALF_LENGTH)
+    radius = st.radius[b]
+    hit = torch.hypot(rx - along * px, ry - along * py) <= radius + U.COLOSSUS_LINE_HALF_WIDTH
+    if bursts:
+        in_burst = torch.hypot(x - ox[:, None], y - oy[:, None]) <= radius + U.BANELING_BURST_RADIUS
+        hit = torch.where((st.splash[b, a] == 2)[:, None], in_burst, hit)
+    hit = hit & victims
+    hit[k, t] = True  # the target itself is always hit
     n = st.hits[b, a][:, None] * hit
+    per_hit = st.damage[b, a][:, None] + st.bonus_light[b, a][:, None] * st.light[b]
     raw.index_put_((b,), per_hit * n, accumulate=True)
     hits.index_put_((b,), n, accumulate=True)
 
@@ -164,9 +173,9 @@ def apply_damage(s: SimState, st: UnitTable, raw: torch.Tensor, hits: torch.Tens
     """
     absorbed = torch.minimum(s.shield, raw)
     spill = raw - absorbed
-    mean_hit = raw / hits.clamp(min=1.0)
-    n_spill = torch.minimum((spill / mean_hit.clamp(min=1e-6) - 1e-4).ceil().clamp(min=0.0), hits)
-    hp_loss = torch.maximum(spill - st.armor * n_spill, U.MIN_DAMAGE_PER_HIT * n_spill) * (spill > 0)
+    # spill / mean hit, rounded up; 0 when nothing spills (then hp_loss is 0 too).
+    n_spill = (spill * hits / raw.clamp(min=1e-6) - 1e-4).ceil().clamp(min=0.0)
+    hp_loss = torch.maximum(spill - st.armor * n_spill, U.MIN_DAMAGE_PER_HIT * n_spill)
     s.shield = s.shield - absorbed
     s.hp = (s.hp - hp_loss).clamp(min=0.0)
     s.since_damage = s.since_damage * (raw <= 0)
@@ -187,10 +196,11 @@ def tick(s: SimState, st: UnitTable, p: Plan, pairs: Pairs, grid: torch.Tensor |
         hits = torch.zeros_like(s.hp).scatter_add_(1, p.tgt, p.hits * fire_f)
         splashing = fire & p.splash if p.any_splash else None
         if splashing is not None and bool(splashing.any()):
-            _splash(s, st, splashing, n_agents, raw, hits)
-            s.hp = s.hp * ~(splashing & (st.splash == 2))  # a baneling dies in its own burst
+            _splash(s, st, splashing, n_agents, raw, hits, p.any_burst)
+            if p.any_burst:
+                s.hp = s.hp * ~(splashing & (st.splash == 2))  # a baneling dies in its own burst
         apply_damage(s, st, raw, hits)
-        s.cooldown = torch.where(fire, st.cooldown, s.cooldown)
+        s.cooldown = s.cooldown + fire_f * st.cooldown  # a unit fires only with its cooldown at 0
     if p.any_heal:  # medivac: 9 HP per second at 1 energy per 3 HP while in reach of a hurt bio unit
         healing = (active > 0) & p.heal_ok & (d_goal <= p.reach)
         missing = (st.hp - s.hp).gather(1, p.tgt)

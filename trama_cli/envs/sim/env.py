@@ -51,7 +51,13 @@ class Unit:
 
 
 class SimEnv:
-    """The embedded simulator. All state is [B, U, ...] tensors on `device`; one generator per batch."""
+    """The embedded simulator. All state is [B, U, ...] tensors on `device`; one generator per batch.
+
+    `self.s` (SimState) is advanced in place by `step` (cheaper than a new record per tick); the
+    tensors returned by obs()/state()/avail_actions()/step() are fresh each step and never mutated.
+    Extra read-outs for policies and analysis: `s` (positions, health, orders), `st` (the unit table
+    gathered per unit), `shoot`/`sight` ([B, U] mask and sight ranges).
+    """
 
     def __init__(self, task: Task, n_envs: int, seed: int, device: str | torch.device = "cpu", *,
                  validate_actions: bool = False, enemy_obs_gate: str | None = None, ticks_per_step: int = 8,
@@ -183,7 +189,7 @@ class SimEnv:
         return self._avail
 
     def task_ids(self) -> torch.Tensor:
-        return self.s.task_id
+        return self.s.task_id.clone()  # a copy: the state rows are overwritten in place at reset
 
     # ------------------------------------------------------------------ internals
     def _spawn(self, rows: torch.Tensor) -> Spawn:

@@ -1,0 +1,79 @@
+"""End to end: a short `trama train surcomb3 --method trama` finds clusters that agree with the true unit
+combinations, and `trama cluster` on its final checkpoint does too.
+
+Schedules are shrunk with --set (clustering from t_env 0 over >= 64 stored sequences every 64 episodes, a
+VQ-VAE step at every learner update, batch 8, 32 envs); every TRAMA hyperparameter keeps its paper value.
+Thresholds are set from what this configuration achieves, with margin below the worst of five seeds (0-4),
+measured before they were written:
+    ARI of the last training clustering:   0.522, 0.079, 0.251, 0.651, 0.250   (worst 0.079)
+    ARI of `trama cluster` (64 episodes):  0.682, 0.095, 0.358, 0.832, 0.822   (worst 0.095)
+`trama cluster` embeds fresh greedy episodes with the final encoder (training-time sequences may be stale)
+and starts K-means from the trained centroids. A random labelling scores ~0. The spread is real: in some
+seeds the classes follow how the fight goes (length, outcome) more than the unit combination.
+"""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from typer.testing import CliRunner
+
+from trama_cli import schema
+from trama_cli.cli.app import app
+from trama_cli.learn import methods
+from trama_cli.learn.trama_method import build_trama
+from trama_cli.runs import read_metrics
+
+SEED = 0
+MIN_TRAIN_ARI = 0.05
+MIN_CLUSTER_ARI = 0.05
+
+SHRUNK = [
+    "explore.epsilon_anneal_steps=5000", "learner.batch_size_episodes=8", "buffer.capacity_episodes=400",
+    "test.interval_steps=5000", "test.episodes=8", "log.interval_steps=2000", "checkpoint.interval_steps=100000",
+    "checkpoint.save_buffer=false", "trama.cluster_start_t_env=0", "trama.cluster_min_samples=64",
+    "trama.cluster_interval_episodes=64", "trama.vqvae_every_update_until_t_env=1000000",
+    "trama.classifier_epochs=100",
+]
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory):
+    mp = pytest.MonkeyPatch()
+    if "trama" not in methods.METHODS:  # until the core's METHODS map lists it
+        mp.setitem(methods.METHODS, "trama", build_trama)
+    root = tmp_path_factory.mktemp("runs")
+    args = ["train", "surcomb3", "--method", "trama", "--t-max", "20000", "--batch-envs", "32", "--seed", str(SEED),
+            "--runs-dir", str(root)]
+    for item in SHRUNK:
+        args += ["--set", item]
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 0, result.output
+    yield root / "surcomb3" / "trama" / f"trama_seed{SEED}"
+    mp.undo()
+
+
+def test_training_logs_every_trama_key_and_clusters_agree_with_tasks(run_dir):
+    rows = read_metrics(run_dir / "metrics.csv")
+    keys = {r["key"] for r in rows}
+    expected = {
+        schema.VQ_RECON, schema.VQ_VQ, schema.VQ_COMMIT, schema.VQ_COVERAGE, schema.VQ_CODES_IN_USE,
+        schema.CLUSTER_SILHOUETTE, schema.CLUSTER_PRESERVED, schema.CLUSTER_CLASSIFIER_LOSS, schema.CLUSTER_ARI,
+        schema.CLUSTER_NMI, schema.CLUSTER_N_CL, schema.PREDICTOR_LOSS, schema.pred_acc_key(0),
+    }
+    assert expected <= keys, expected - keys
+    aris = [float(r["value"]) for r in rows if r["key"] == schema.CLUSTER_ARI]
+    assert len(aris) >= 3
+    assert aris[-1] >= MIN_TRAIN_ARI, aris
+    n_cl = {float(r["value"]) for r in rows if r["key"] == schema.CLUSTER_N_CL}
+    assert n_cl == {4.0}  # surcomb3's paper n_cl
+
+
+def test_cluster_command_on_the_final_checkpoint_agrees_with_tasks(run_dir):
+    result = CliRunner().invoke(app, ["cluster", str(run_dir), "--episodes", "64"])
+    assert result.exit_code == 0, result.output
+    (out,) = [p for p in (run_dir / "clusters").iterdir() if not p.name.startswith(".")]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["init"] == "trained_centroids"
+    assert summary["ari"] >= MIN_CLUSTER_ARI, summary
