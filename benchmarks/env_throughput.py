@@ -7,7 +7,11 @@ the Python interpreter and torch itself (~0.23 GiB before any env exists). env_s
 divides by the process's CPU time instead of wall time (with --threads 1 the two agree on an idle
 machine; on a shared one the wall-clock number drops, the CPU one much less).
 
-    .venv/bin/python benchmarks/env_throughput.py [--batches 1,8,64,512,4096] [--threads 2] [--seconds 5]
+    .venv/bin/python benchmarks/env_throughput.py [--batches 1,8,64,512,4096] [--threads 1] [--seconds 5]
+
+With --threads 2 on cores that other processes also use, every parallelised op waits for the
+second thread to be scheduled, and throughput collapses (measured: B=512 from ~36k to ~2k env-steps/s
+at load 4.8 on the 2-core machine); on idle cores 2 threads help at B >= 512.
 
 Prints CSV: benchmark,case,metric,value,unit
 """
@@ -58,7 +62,8 @@ def measure(batch: int, threads: int, seconds: float, task: str, device: str) ->
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--batches", default="1,8,64,512,4096")
-    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--threads", type=int, default=1,
+                        help="torch intra-op threads (2 helps large B only on otherwise idle cores)")
     parser.add_argument("--seconds", type=float, default=5.0)
     parser.add_argument("--task", default="surcomb4")
     parser.add_argument("--device", default="cpu")

@@ -53,21 +53,49 @@ def synthetic_batch(b: int, t: int, spec: EnvSpec, seed: int = 0) -> Episodes:
     )
 
 
-def bench_update(method: str, t: int, repeats: int) -> float:
+class GRUCellLoopAgent(RNNAgent):
+    """Reference only: the same agent unrolled with a GRUCell loop over time (the straightforward way)."""
+
+    def __init__(self, input_dim: int, n_actions: int, hidden_dim: int = 64) -> None:
+        super().__init__(input_dim, n_actions, hidden_dim)
+        self.cell = torch.nn.GRUCell(hidden_dim, hidden_dim)
+        # Share the GRU's parameters, so both agents are the same function.
+        self.cell.weight_ih, self.cell.weight_hh = self.rnn.weight_ih_l0, self.rnn.weight_hh_l0
+        self.cell.bias_ih, self.cell.bias_hh = self.rnn.bias_ih_l0, self.rnn.bias_hh_l0
+
+    def unroll(self, inputs: torch.Tensor, h0: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        b, t, a, _ = inputs.shape
+        x = torch.relu(self.fc1(inputs))  # [B, T, A, H]
+        h = h0.reshape(b * a, self.hidden_dim)
+        outs = []
+        for step in range(t):
+            h = self.cell(x[:, step].reshape(b * a, -1), h)
+            outs.append(h.view(b, a, self.hidden_dim))
+        q = self.fc2(torch.stack(outs, dim=1))  # [B, T, A, n]
+        return q, h.view(b, a, self.hidden_dim)
+
+
+def make_learner(method: str, agent_cls: type[RNNAgent] = RNNAgent) -> QLearner:
     torch.manual_seed(0)
     cfg = Config(method=method)
     m = build_method(cfg, PROTOSS, torch.Generator().manual_seed(0))
-    agent = RNNAgent(agent_input_dim(PROTOSS.obs_dim, PROTOSS.n_actions, PROTOSS.n_agents), PROTOSS.n_actions)
-    learner = QLearner(agent, m.build_mixer(), m, cfg.learner)
+    agent = agent_cls(agent_input_dim(PROTOSS.obs_dim, PROTOSS.n_actions, PROTOSS.n_agents), PROTOSS.n_actions)
+    return QLearner(agent, m.build_mixer(), m, cfg.learner)
+
+
+def bench_updates(cases: dict[str, QLearner], t: int, repeats: int) -> dict[str, float]:
+    """Median ms per update; cases are interleaved so machine load affects them alike."""
     batch = synthetic_batch(32, t, PROTOSS)
-    for _ in range(3):
-        learner.update(batch, 0)
-    times = []
+    for learner in cases.values():
+        for _ in range(2):
+            learner.update(batch, 0)
+    times: dict[str, list[float]] = {name: [] for name in cases}
     for _ in range(repeats):
-        t0 = time.perf_counter()
-        learner.update(batch, 0)
-        times.append(time.perf_counter() - t0)
-    return 1000 * statistics.median(times)
+        for name, learner in cases.items():
+            t0 = time.perf_counter()
+            learner.update(batch, 0)
+            times[name].append(time.perf_counter() - t0)
+    return {name: 1000 * statistics.median(v) for name, v in times.items()}
 
 
 def bench_buffer() -> None:
@@ -134,8 +162,11 @@ def main(argv: list[str] | None = None) -> None:
     torch.set_num_threads(args.threads)
     print("benchmark,case,metric,value,unit")
     for t in (100, 200):
-        for method in ("qmix", "qplex", "vdn"):
-            row(f"update_{method}_b32_t{t}_a5", "ms_per_update", bench_update(method, t, args.repeats), "ms")
+        cases = {m: make_learner(m) for m in ("qmix", "qplex", "vdn")}
+        if t == 100:
+            cases["qmix_grucell_loop_reference"] = make_learner("qmix", GRUCellLoopAgent)
+        for name, ms in bench_updates(cases, t, args.repeats).items():
+            row(f"update_{name}_b32_t{t}_a5", "ms_per_update", ms, "ms")
     bench_buffer()
     bench_float16()
     if not args.skip_train:

@@ -26,6 +26,7 @@ TINY = [
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
+    threads = torch.get_num_threads()  # module fixtures run before any per-test thread fixture
     torch.set_num_threads(1)
     mp = pytest.MonkeyPatch()
     if "trama" not in methods.METHODS:  # until the core's METHODS map lists it
@@ -37,6 +38,7 @@ def runs(tmp_path_factory):
         assert result.exit_code == 0, result.output
     yield root
     mp.undo()
+    torch.set_num_threads(threads)
 
 
 def _trama(root: Path) -> Path:

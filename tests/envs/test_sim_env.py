@@ -73,6 +73,9 @@ def test_make_env_rejects_bad_backend_options_and_names():
         make_env("surcomb4", 1, 0, colour="red")
     with pytest.raises(UserError, match="trama tasks"):
         make_env("surcomb5", 1, 0)
+    if not torch.cuda.is_available():
+        with pytest.raises(UserError, match="CUDA is not available"):
+            make_env("surcomb4", 1, 0, device="cuda")
 
 
 @pytest.mark.parametrize(("race", "a", "e", "obs", "state", "n"), [

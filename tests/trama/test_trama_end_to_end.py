@@ -17,6 +17,7 @@ from __future__ import annotations
 import json
 
 import pytest
+import torch
 from typer.testing import CliRunner
 
 from trama_cli import schema
@@ -40,6 +41,10 @@ SHRUNK = [
 
 @pytest.fixture(scope="module")
 def run_dir(tmp_path_factory):
+    # Module-scoped fixtures run before the function-scoped one-thread fixture: set it here, or torch's
+    # idle worker threads fight every other process on a shared 2-core machine (a 10x slowdown seen).
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
     mp = pytest.MonkeyPatch()
     if "trama" not in methods.METHODS:  # until the core's METHODS map lists it
         mp.setitem(methods.METHODS, "trama", build_trama)
@@ -52,6 +57,7 @@ def run_dir(tmp_path_factory):
     assert result.exit_code == 0, result.output
     yield root / "surcomb3" / "trama" / f"trama_seed{SEED}"
     mp.undo()
+    torch.set_num_threads(threads)
 
 
 def test_training_logs_every_trama_key_and_clusters_agree_with_tasks(run_dir):

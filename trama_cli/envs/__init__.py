@@ -34,13 +34,17 @@ def make_env(task: Any, n_envs: int, seed: int, device: str | torch.device = "cp
         raise UserError(f"unknown env option(s) {', '.join(unknown)}; valid: {', '.join(SIM_OPTIONS)}")
     from trama_cli.envs.sim.env import GATES, SimEnv
 
+    dev = torch.device(device)
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise UserError(f"device {str(dev)!r} was requested but CUDA is not available here; use --device cpu")
+
     gate = options.get("enemy_obs_gate")
     if gate is not None and gate not in GATES:
         raise UserError(f"enemy_obs_gate must be one of {', '.join(GATES)}, got {gate!r}")
     ticks = options.get("ticks_per_step", 8)
     if not isinstance(ticks, int) or not 1 <= ticks <= 64:
         raise UserError(f"ticks_per_step must be an integer in 1..64, got {ticks!r}")
-    return SimEnv(resolved, n_envs, seed, device, **options)
+    return SimEnv(resolved, n_envs, seed, dev, **options)
 
 
 __all__ = ["make_env", "BatchedEnv"]

@@ -61,7 +61,7 @@ def scripted_actions(env: SimEnv) -> torch.Tensor:
     neediest = need.argmin(-1)
     goal = torch.where(healer, neediest, nearest)
     delta = diff[:, :a].gather(2, goal[..., None, None].expand(-1, -1, 1, 2)).squeeze(2)
-    close = healer & (torch.linalg.vector_norm(delta, dim=-1) < 1.0)
+    close = healer & (torch.hypot(delta[..., 0], delta[..., 1]) < 1.0)
     move = torch.where(close, STOP, _toward(delta, avail))
     act = torch.where(can_act, best + FIRST_TARGET, move)
     return torch.where(s.alive[:, :a], act, 0)

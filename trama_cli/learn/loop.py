@@ -275,7 +275,7 @@ def train(
         metrics.write(counters.t_env, counters.episode, wall(), values)
         counters.metrics_rows = metrics.rows
 
-    def save(final: bool = False) -> None:
+    def save() -> None:
         counters.wall_s = wall()
         counters.last_ckpt_t = counters.t_env
         state = checkpoint_state(c, counters, acc)
@@ -283,16 +283,20 @@ def train(
         run.save_checkpoint(counters.t_env, state, buffer_state, cfg.checkpoint.keep_last)
         run.write_run_json(t_env=counters.t_env, wall_s=counters.wall_s)
 
+    def test_now() -> dict[str, float]:
+        values = run_test(c)
+        counters.last_test_t = counters.t_env
+        log(values)
+        if values[schema.TEST_RETURN_MEAN] > counters.best_test_return:
+            counters.best_test_return = values[schema.TEST_RETURN_MEAN]
+            counters.wall_s = wall()
+            run.save_best(checkpoint_state(c, counters, acc))  # "best" = highest greedy test return
+        return values
+
     try:
         while counters.t_env < cfg.t_max:
             if counters.last_test_t < 0 or counters.t_env - counters.last_test_t >= cfg.test.interval_steps:
-                last_test = run_test(c)
-                counters.last_test_t = counters.t_env
-                log(last_test)
-                if last_test[schema.TEST_RETURN_MEAN] > counters.best_test_return:
-                    counters.best_test_return = last_test[schema.TEST_RETURN_MEAN]
-                    counters.wall_s = wall()
-                    run.save_best(checkpoint_state(c, counters, acc))
+                last_test = test_now()
 
             epsilon = epsilon_at(counters.t_env, cfg.explore.epsilon_start, cfg.explore.epsilon_finish, anneal)
             episodes, stats = run_episodes(
@@ -332,15 +336,10 @@ def train(
             if should_stop is not None and should_stop(counters):
                 return counters
 
-        if counters.last_test_t != counters.t_env:
-            last_test = run_test(c)
-            counters.last_test_t = counters.t_env
-            log(last_test)
-            if last_test[schema.TEST_RETURN_MEAN] > counters.best_test_return:
-                counters.best_test_return = last_test[schema.TEST_RETURN_MEAN]
-                run.save_best(checkpoint_state(c, counters, acc))
+        if counters.last_test_t != counters.t_env:  # the final policy is always tested
+            last_test = test_now()
         if counters.last_ckpt_t != counters.t_env or not run.checkpoint_steps():
-            save(final=True)
+            save()
         if on_progress is not None:
             on_progress(counters, last_test)
         return counters

@@ -81,7 +81,9 @@ def run_episodes(
             actions = epsilon_greedy(q, avail, epsilon, generator)
         actions = torch.where(running[:, None], actions, 0)
         for k, v in step_values.items():
-            fields_seq[k][running, t] = v[running].to(fields_seq[k].dtype)
+            store = fields_seq[k]
+            keep_rows = running.view(-1, *([1] * (v.dim() - 1)))
+            store[:, t] = torch.where(keep_rows, v.to(store.dtype), store[:, t])
         result = env.step(actions)
 
         was_running = running
@@ -103,10 +105,11 @@ def run_episodes(
 
         obs, state, avail = env.obs(), env.state(), env.avail_actions()
         # The post-step observation of every env that ran this step: next input, or the final one to bootstrap.
-        keep = was_running
-        obs_seq[keep, t + 1] = obs[keep]
-        state_seq[keep, t + 1] = state[keep]
-        avail_seq[keep, t + 1] = avail[keep]
+        # Rows of envs that had already ended stay zero (padding); masked multiply beats boolean indexing.
+        keep = was_running.float()
+        obs_seq[:, t + 1] = obs * keep[:, None, None]
+        state_seq[:, t + 1] = state * keep[:, None]
+        avail_seq[:, t + 1] = avail & was_running[:, None, None]
         t += 1
 
     steps = t

@@ -18,6 +18,9 @@ from trama_cli.envs.sim.state import MOVE, TARGET, SimState
 from trama_cli.envs.sim.units import UnitTable
 
 REACH_TOLERANCE = 1e-3
+# Note: sqrt, trunc, exp, cos... are avoided in per-step code. PyTorch parallelises those even on
+# tiny tensors, and with 2 threads on busy shared cores each such call can wait ~10 ms for the
+# second thread; hypot, floor and float->long casts stay on the calling thread at these sizes.
 MAP_MAX = 32.0 - 1e-3
 
 
@@ -32,7 +35,7 @@ def agent_offsets(pos: torch.Tensor, n_agents: int) -> tuple[torch.Tensor, torch
     x, y = pos[..., 0], pos[..., 1]
     dx = x[:, None, :] - x[:, :n_agents, None]
     dy = y[:, None, :] - y[:, :n_agents, None]
-    return dx, dy, (dx * dx + dy * dy).sqrt()
+    return dx, dy, torch.hypot(dx, dy)
 
 
 def terrain_grid(terrain: str, device: torch.device) -> torch.Tensor | None:
@@ -53,7 +56,7 @@ def terrain_grid(terrain: str, device: torch.device) -> torch.Tensor | None:
 
 def pathable(grid: torch.Tensor | None, pos: torch.Tensor) -> torch.Tensor:
     """[..., 2] -> [...] bool: cell (int(x), int(y)) is on the map and pathable (SMACv2's check)."""
-    cell = pos.trunc().long()  # Python's int() truncates toward zero, as SMACv2 does
+    cell = pos.long()  # float -> long truncates toward zero, like Python's int() in SMACv2
     inside = ((cell >= 0) & (cell < 32)).all(-1)
     if grid is None:
         return inside
@@ -222,7 +225,7 @@ def tick(s: SimState, st: UnitTable, p: Plan, pairs: Pairs, grid: torch.Tensor |
     n_pairs = pairs.i.shape[0]
     flat = new_pos.permute(1, 2, 0).reshape(u, 2 * b)
     diff = (pairs.incidence @ flat).view(n_pairs, 2, b) + pairs.nudge  # [P, 2, B] pos_j - pos_i
-    dist = (diff[:, 0] * diff[:, 0] + diff[:, 1] * diff[:, 1]).sqrt()  # [P, B]
+    dist = torch.hypot(diff[:, 0], diff[:, 1])  # [P, B]
     alive_t = alive_f.t()  # [U, B]
     both = pairs.collide * alive_t.index_select(0, pairs.i) * alive_t.index_select(0, pairs.j)
     coef = (pairs.rsum - dist).clamp(min=0.0) * both / (2.0 * dist.clamp(min=1e-6))

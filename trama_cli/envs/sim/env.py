@@ -23,7 +23,7 @@ from trama_cli.envs.sim.enemy_ai import enemy_orders
 from trama_cli.envs.sim.features import make_layout, observe, ranges
 from trama_cli.envs.sim.spawn import Spawn, draw_spawn, full_health
 from trama_cli.envs.sim.state import MOVE, NO_ORDER, TARGET, SimState, unit_stats
-from trama_cli.envs.sim.units import MEDIVAC, TYPE_ID, unit_table
+from trama_cli.envs.sim.units import TYPE_ID, unit_table
 from trama_cli.tasks import FixedTeams, Task
 
 GATES = ("smacv2_bug", "per_row", "none")
@@ -286,4 +286,4 @@ def _env_info(task: Task) -> dict[str, object]:
     }
 
 
-__all__ = ["SimEnv", "Unit", "InvalidActionError", "MEDIVAC"]
+__all__ = ["SimEnv", "Unit", "InvalidActionError"]

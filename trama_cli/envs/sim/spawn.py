@@ -153,10 +153,11 @@ def spread(points: torch.Tensor) -> torch.Tensor:
     k = points.shape[1]
     same = (points[:, :, None, :] == points[:, None, :, :]).all(-1)  # [N, K, K]
     earlier = torch.ones(k, k, dtype=torch.bool, device=points.device).tril(-1)
-    rank = (same & earlier).sum(-1).float()  # [N, K] how many earlier units share my point
-    angle = rank * GOLDEN_ANGLE
-    offset = torch.stack([angle.cos(), angle.sin()], -1) * (SPREAD_SPACING * rank.sqrt())[..., None]
-    return (points + offset).clamp(0.5, MAP_SIZE - 0.5)
+    rank = (same & earlier).sum(-1)  # [N, K] how many earlier units share my point
+    sunflower = _const(tuple((SPREAD_SPACING * math.sqrt(r) * math.cos(r * GOLDEN_ANGLE),
+                              SPREAD_SPACING * math.sqrt(r) * math.sin(r * GOLDEN_ANGLE)) for r in range(k)),
+                       points.device)  # [K, 2]
+    return (points + sunflower[rank]).clamp(0.5, MAP_SIZE - 0.5)
 
 
 def agent_order(types: torch.Tensor, pos: torch.Tensor) -> torch.Tensor:
