@@ -1,9 +1,10 @@
 """Costs of TRAMA's own modules per call, as the paper's Table "Computational costs of TRAMA modules".
 
-Targets (issue 4, §7): clustering at M = 5000 <= 0.3 s; classifier training per call <= 2 s.
+Targets (issue 4, §7): clustering at M = 5000 <= 0.3 s; classifier training per call <= 2 s; a TRAMA learner
+update <= 1.3x a QPLEX update (paper: about 1.2x).
 Paper (RTX 3090/4090 machines): clustering 0.13-0.3 s, classifier training 2-15 s.
 
-    .venv/bin/python benchmarks/trama_costs.py [--threads 1] [--repeats 5] [--code-schedule]
+    .venv/bin/python benchmarks/trama_costs.py [--threads 1] [--repeats 5] [--code-schedule] [--updates 20]
 
 prints CSV rows `benchmark,case,metric,value,unit`. Embeddings are a synthetic 4-task mixture in d = 4
 (the cost of K-means and of f_psi depends on M, d and n_cl, not on where the embeddings came from).
@@ -185,6 +186,7 @@ def main() -> None:
     parser.add_argument(
         "--code-schedule", action="store_true", help="also time the released code's f_psi schedule"
     )
+    parser.add_argument("--updates", type=int, default=20, help="updates timed per case of the update-time ratio (a multiple of 10)")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     print(HEADER)
@@ -201,6 +203,12 @@ def main() -> None:
         print(f"trama_costs,classifier_M5000_code_minibatch32,final_loss,{loss:.4f},nats")
     print(f"trama_costs,vqvae_update_B32_T71_S130,seconds_median,{vqvae_update_cost():.4f},s")
     print(f"trama_costs,predictor_update_B32_T71_A5_F108,seconds_median,{predictor_update_cost():.4f},s")
+    costs = update_costs(T=100, updates=args.updates)
+    for case in ("qplex", "trama", "trama_unlabelled"):
+        print(f"trama_costs,update_{case}_B32_T100_A5,ms_mean,{costs[case]:.2f},ms")
+    print(f"trama_costs,update_trama_B32_T100_A5,ratio_vs_qplex,{costs['ratio_trama_vs_qplex']:.3f},x")
+    print(f"trama_costs,update_trama_unlabelled_B32_T100_A5,ratio_vs_qplex,{costs['ratio_unlabelled_vs_qplex']:.3f},x")
+    print("trama_costs,update_trama,target_max_ratio,1.3,x")
 
 
 if __name__ == "__main__":

@@ -101,3 +101,14 @@ def test_bad_input_is_one_line_exit_2_and_writes_nothing(runs, tmp_path, args, m
     assert len(lines) == 1 and message in lines[0]
     after = sorted(p.name for p in (_trama(runs) / "clusters").iterdir()) if (_trama(runs) / "clusters").exists() else []
     assert after == before
+
+
+def test_evaluate_fills_the_trama_columns(runs):
+    run = _trama(runs)
+    result = CliRunner().invoke(app, ["evaluate", str(run), "--episodes", "4"])
+    assert result.exit_code == 0, result.output
+    (out,) = (run / "eval").glob("*.csv")
+    frame = pd.read_csv(out)
+    assert frame["pred_majority_class"].between(0, 3).all()
+    # the majority's share of (agent, step) predictions: at least 1/n_cl, at most 1
+    assert frame["pred_confidence"].between(0.25, 1.0).all()

@@ -118,3 +118,17 @@ def test_evaluate_rejects_a_task_with_other_shapes(tmp_path, make_config, make_c
         evaluate_run(run.path, episodes=4, env_factory=make_cue_factory(n_agents=3))
     with pytest.raises(UserError, match="checkpoint '77' not found"):
         evaluate_run(run.path, episodes=4, env_factory=make_cue_factory(), checkpoint="77")
+
+
+def test_resume_without_saved_buffer_keeps_the_metrics_prefix(tmp_path, make_config, make_cue_factory):
+    factory = make_cue_factory()
+    cfg = make_config("vdn", t_max=900, extra=["checkpoint.save_buffer=false"])
+    run = RunFolder.create(tmp_path / "r", cfg)
+    stopped = train(cfg, run, factory, should_stop=lambda c: c.last_ckpt_t > 0)
+    assert not (run.checkpoints_dir / str(stopped.t_env) / "buffer.pt").exists()
+    prefix = read_metrics(run.metrics_path)
+    resumed = train(cfg, run, factory, resume=True)
+    rows = read_metrics(run.metrics_path)
+    assert resumed.t_env >= cfg.t_max > stopped.t_env
+    assert rows[: len(prefix)] == prefix and len(rows) > len(prefix)
+    assert int(rows[len(prefix)]["t_env"]) > stopped.t_env  # the first new row comes after the checkpoint

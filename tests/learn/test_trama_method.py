@@ -293,3 +293,13 @@ def test_recorded_classes_repeat_the_last_class_after_the_end():
                      filled=z[:, :3].bool(), lengths=torch.tensor([2, 1]), task_ids=torch.zeros(2, dtype=torch.long),
                      fields={CLASS_FIELD: cls})
     assert recorded_classes(batch).tolist() == [[[0, 1], [2, 2], [2, 2], [2, 2]], [[1, 0], [1, 0], [1, 0], [1, 0]]]
+
+
+def test_adaptive_n_cl_moves_within_bounds_during_training(tmp_path, make_config, make_cue_factory):
+    cfg = _cfg(make_config, ["trama.n_cl=2", "trama.adaptive_n_cl=true", "trama.n_cl_max=5", "trama.cluster_start_t_env=0",
+                             "trama.cluster_interval_episodes=40"], t_max=700)
+    run = RunFolder.create(tmp_path / "run", cfg)
+    train(cfg, run, make_cue_factory())
+    n_cl = [float(r["value"]) for r in read_metrics(run.metrics_path) if r["key"] == schema.CLUSTER_N_CL]
+    assert len(set(n_cl)) > 1 and all(2 <= k <= 5 for k in n_cl)  # it moved, one step at a time
+    assert all(abs(a - b) <= 1 for a, b in zip(n_cl, n_cl[1:], strict=False))

@@ -1,15 +1,15 @@
 """End to end: a short `trama train surcomb3 --method trama` finds clusters that agree with the true unit
 combinations, and `trama cluster` on its final checkpoint does too.
 
-Schedules are shrunk with --set (clustering from t_env 0 over >= 64 stored sequences every 64 episodes, a
+Schedules are shrunk with --set (clustering from t_env 2000 over >= 64 stored sequences every 64 episodes, a
 VQ-VAE step at every learner update, batch 8, 32 envs); every TRAMA hyperparameter keeps its paper value.
-Thresholds are set from what this configuration achieves, with margin below the worst of five seeds (0-4),
-measured before they were written:
-    ARI of the last training clustering:   0.522, 0.079, 0.251, 0.651, 0.250   (worst 0.079)
-    ARI of `trama cluster` (64 episodes):  0.682, 0.095, 0.358, 0.832, 0.822   (worst 0.095)
-`trama cluster` embeds fresh greedy episodes with the final encoder (training-time sequences may be stale)
-and starts K-means from the trained centroids. A random labelling scores ~0. The spread is real: in some
-seeds the classes follow how the fight goes (length, outcome) more than the unit combination.
+Thresholds are set from what exactly this test's configuration achieves, with margin below the worst of
+five seeds (0-4, measured through the same CLI calls before the thresholds were written):
+    ARI of the last training clustering:   0.528, 0.145, 0.276, 0.291, 0.255   (worst 0.145) -> >= 0.10
+    ARI of `trama cluster` (64 episodes):  0.530, 0.426, 0.387, 0.493, 0.580   (worst 0.387) -> >= 0.25
+`trama cluster` embeds fresh greedy episodes with the final encoder (training-time sequences can be stale:
+they are refreshed only when sampled) and starts K-means from the trained centroids. A random labelling
+scores ~0; n_cl = 4 classes for 3 true unit combinations caps the ARI below 1.
 """
 
 from __future__ import annotations
@@ -27,13 +27,13 @@ from trama_cli.learn.trama_method import build_trama
 from trama_cli.runs import read_metrics
 
 SEED = 0
-MIN_TRAIN_ARI = 0.05
-MIN_CLUSTER_ARI = 0.05
+MIN_TRAIN_ARI = 0.10
+MIN_CLUSTER_ARI = 0.25
 
 SHRUNK = [
     "explore.epsilon_anneal_steps=5000", "learner.batch_size_episodes=8", "buffer.capacity_episodes=400",
     "test.interval_steps=5000", "test.episodes=8", "log.interval_steps=2000", "checkpoint.interval_steps=100000",
-    "checkpoint.save_buffer=false", "trama.cluster_start_t_env=0", "trama.cluster_min_samples=64",
+    "checkpoint.save_buffer=false", "trama.cluster_start_t_env=2000", "trama.cluster_min_samples=64",
     "trama.cluster_interval_episodes=64", "trama.vqvae_every_update_until_t_env=1000000",
     "trama.classifier_epochs=100",
 ]

@@ -286,6 +286,8 @@ class TramaMethod(Method):
                 "last_target_copy_episode": self.last_target_copy_episode,
                 "ever_clustered": self.ever_clustered,
                 "n_clusterings": self.n_clusterings,
+                # what the next updates report until the next VQ-VAE step: part of an exact resume
+                "last_vq_losses": dict(self._last_vq_losses),
             },
         )
         return state
@@ -306,6 +308,7 @@ class TramaMethod(Method):
         self.last_target_copy_episode = int(c["last_target_copy_episode"])
         self.ever_clustered = bool(c["ever_clustered"])
         self.n_clusterings = int(c["n_clusterings"])
+        self._last_vq_losses = {str(k): float(v) for k, v in c["last_vq_losses"].items()}
 
 
 def majority_class(classes: torch.Tensor, filled: torch.Tensor, n_classes: int) -> tuple[torch.Tensor, torch.Tensor]:

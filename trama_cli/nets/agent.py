@@ -55,9 +55,9 @@ class RNNAgent(nn.Module):
         """inputs [B, T, A, F], h0 [B, A, H] -> (q [B, T, A, n_actions], h_T [B, A, H])."""
         if inputs.shape[-1] != self.input_dim:
             raise ValueError(f"agent input has {inputs.shape[-1]} features, expected {self.input_dim}")
-        b, t, a, f = inputs.shape
-        # [B, T, A, F] -> [B*A, T, F]: one GRU call over all sequences.
-        x = F.relu(self.fc1(inputs.permute(0, 2, 1, 3).reshape(b * a, t, f)))
+        b, t, a, _ = inputs.shape
+        # fc1 first (64 < F features to move), then [B, T, A, H] -> [B*A, T, H]: one GRU call for all sequences.
+        x = F.relu(self.fc1(inputs)).permute(0, 2, 1, 3).reshape(b * a, t, self.hidden_dim)
         out, h_t = self.rnn(x, h0.reshape(1, b * a, self.hidden_dim))
         q = self.fc2(out).reshape(b, a, t, self.n_actions).permute(0, 2, 1, 3)
         return q, h_t.reshape(b, a, self.hidden_dim)
