@@ -84,12 +84,12 @@ class CueMatchEnv:
     def task_ids(self) -> torch.Tensor:
         return self._cues[:, 0].clone()
 
-    # --- optional RNG capability used by checkpoints ------------------------------------------------------
-    def get_rng_state(self) -> torch.Tensor:
-        return self.generator.get_state()
+    # --- optional capability used by checkpoints (learn.loop.SupportsResume) --------------------------------
+    def resume_state(self) -> dict[str, Any]:
+        return {"generator": self.generator.get_state()}
 
-    def set_rng_state(self, state: torch.Tensor) -> None:
-        self.generator.set_state(state)
+    def load_resume_state(self, state: dict[str, Any]) -> None:
+        self.generator.set_state(state["generator"])
 
 
 def make_cue_match(n_envs: int, seed: int, **options: Any) -> CueMatchEnv:

@@ -4,7 +4,7 @@ B learner updates -> log -> checkpoint. It is the only place that knows the sche
 Everything random derives from `cfg.seed` through named streams (`derive_seed`), so the same seed on the
 same machine gives the same metrics (apart from the wall-clock column and throughput rows), and a run
 resumed from a checkpoint continues exactly as if it had not stopped: networks, targets, optimiser,
-counters, buffer, every generator and the env RNG (when the env offers `get_rng_state`) are restored.
+counters, buffer, every generator and the env RNG (when the env offers `resume_state`) are restored.
 """
 
 from __future__ import annotations
@@ -56,12 +56,13 @@ def derive_seed(seed: int, stream: str) -> int:
 
 
 @runtime_checkable
-class SupportsRngState(Protocol):
-    """Optional env capability: an env that exposes its generator can be resumed exactly."""
+class SupportsResume(Protocol):
+    """Optional env capability: an env that can save and restore what its future episodes depend on
+    (its generator, and anything fixed at an env's first reset such as SMACv2's reward scale) is resumed exactly."""
 
-    def get_rng_state(self) -> torch.Tensor: ...
+    def resume_state(self) -> dict[str, Any]: ...
 
-    def set_rng_state(self, state: torch.Tensor) -> None: ...
+    def load_resume_state(self, state: dict[str, Any]) -> None: ...
 
 
 @dataclass
@@ -172,8 +173,8 @@ def run_test(c: Components) -> dict[str, float]:
 # --- checkpoints -------------------------------------------------------------------------------------------
 
 
-def _env_rng(env: BatchedEnv) -> torch.Tensor | None:
-    return env.get_rng_state() if isinstance(env, SupportsRngState) else None
+def _env_rng(env: BatchedEnv) -> dict[str, Any] | None:
+    return env.resume_state() if isinstance(env, SupportsResume) else None
 
 
 def checkpoint_state(c: Components, counters: Counters, acc: Accumulator) -> dict[str, Any]:
@@ -231,14 +232,14 @@ def restore(c: Components, run: RunFolder, env_factory: EnvFactory) -> tuple[Cou
     c.explore_gen.set_state(rng["explore"])
     c.sample_gen.set_state(rng["sample"])
     counters = Counters(**state["counters"])
-    if rng["env"] is not None and isinstance(c.env, SupportsRngState):
-        c.env.set_rng_state(rng["env"])
+    if rng["env"] is not None and isinstance(c.env, SupportsResume):
+        c.env.load_resume_state(rng["env"])
     else:
         # The env cannot restore its generator: reseed it from the episode count, so a resumed run does
         # not replay the episodes it started with (still deterministic, but not identical to no stop).
         c.env = env_factory(c.cfg.task, c.cfg.batch_envs, derive_seed(c.cfg.seed, "env") + counters.episode)
-    if rng["test_env"] is not None and isinstance(c.test_env, SupportsRngState):
-        c.test_env.set_rng_state(rng["test_env"])
+    if rng["test_env"] is not None and isinstance(c.test_env, SupportsResume):
+        c.test_env.load_resume_state(rng["test_env"])
     else:
         c.test_env = env_factory(c.cfg.task, c.cfg.test.episodes, derive_seed(c.cfg.seed, "test_env") + counters.t_env)
     return counters, Accumulator(**state["accumulator"])

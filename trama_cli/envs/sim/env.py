@@ -191,6 +191,18 @@ class SimEnv:
     def task_ids(self) -> torch.Tensor:
         return self.s.task_id.clone()  # a copy: the state rows are overwritten in place at reset
 
+    def resume_state(self) -> dict[str, torch.Tensor]:
+        """What future episodes depend on: the generator, and each env's episode count and the reward
+        scale SMACv2 fixes at an env's first reset (learn.loop.SupportsResume)."""
+        return {"generator": self.gen.get_state(), "episodes": self.s.episodes.clone(),
+                "max_reward": self.s.max_reward.clone()}
+
+    def load_resume_state(self, state: dict[str, torch.Tensor]) -> None:
+        """Restore `resume_state()`; the episodes in progress are not restored (runners reset first)."""
+        self.gen.set_state(state["generator"])
+        self.s.episodes.copy_(state["episodes"])
+        self.s.max_reward.copy_(state["max_reward"])
+
     # ------------------------------------------------------------------ internals
     def _spawn(self, rows: torch.Tensor) -> Spawn:
         if self.fixed_spawn is None:
