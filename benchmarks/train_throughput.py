@@ -3,11 +3,14 @@
 Cases
 - learner update (ms, median of --repeats after warm-up) for QMIX / QPLEX / VDN at batch 32 x T x 5 agents,
   protoss 5v5 shapes (obs 92, state 130, 11 actions), T = 100 and 200;
+- TRAMA vs QPLEX update (ms, mean of --trama-updates interleaved updates, VQ-VAE steps at their real rate;
+  "unlabelled" = before the first clustering) and their ratio (target <= 1.3x), clustering at M = 5000
+  (target <= 0.3 s) and classifier training per call (target <= 2 s), from benchmarks/trama_costs.py;
 - replay buffer bytes for 5000 protoss 5v5 episodes at T = 200 (float16 and float32 obs/state);
 - float16 storage error measured on real simulator observations/states and its effect on Q-values;
 - whole training: env-steps/s of `--train-steps` env steps (default 50k) of surcomb4 with QPLEX, default config.
 
-Run: .venv/bin/python benchmarks/train_throughput.py [--threads 2] [--train-steps 50000] [--skip-train]
+Run: .venv/bin/python benchmarks/train_throughput.py [--threads 2] [--train-steps 50000] [--skip-train] [--skip-trama]
 """
 
 from __future__ import annotations
@@ -152,12 +155,37 @@ def bench_training(steps: int) -> None:
     row(case, "episodes", counters.episode, "episodes")
 
 
+def bench_trama(updates: int) -> None:
+    """TRAMA vs QPLEX update time (target <= 1.3x; paper ~1.2x) and the paper's Table "Computational costs of
+    TRAMA modules" rows (clustering at M = 5000 <= 0.3 s, classifier training per call <= 2 s), from
+    benchmarks/trama_costs.py."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    import trama_costs
+
+    for t in (100, 200):
+        costs = trama_costs.update_costs(T=t, updates=updates)
+        for case in ("qplex", "trama", "trama_unlabelled"):
+            row(f"update_{case}_b32_t{t}_a5_interleaved", "ms_per_update", costs[case], "ms")
+        row(f"update_trama_b32_t{t}_a5", "ratio_vs_qplex", costs["ratio_trama_vs_qplex"], "x")
+        row(f"update_trama_unlabelled_b32_t{t}_a5", "ratio_vs_qplex", costs["ratio_unlabelled_vs_qplex"], "x")
+    row("update_trama", "target_max_ratio", 1.3, "x")
+    for case, seconds in trama_costs.clustering_costs(repeats=5).items():
+        row(f"trama_clustering_M5000_{case}", "seconds_median", seconds, "s")
+    row("trama_clustering_M5000", "target_max", 0.3, "s")
+    seconds, loss = trama_costs.classifier_cost(repeats=2)
+    row("trama_classifier_M5000_fullbatch300", "seconds_median", seconds, "s")
+    row("trama_classifier_M5000_fullbatch300", "final_loss", loss, "nats")
+    row("trama_classifier_M5000", "target_max", 2.0, "s")
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--repeats", type=int, default=15)
     parser.add_argument("--train-steps", type=int, default=50_000)
     parser.add_argument("--skip-train", action="store_true")
+    parser.add_argument("--skip-trama", action="store_true", help="skip the TRAMA update / clustering / classifier rows")
+    parser.add_argument("--trama-updates", type=int, default=20, help="updates timed per TRAMA-ratio case (a multiple of 10: one VQ-VAE step per 10)")
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
     print("benchmark,case,metric,value,unit")
@@ -167,6 +195,8 @@ def main(argv: list[str] | None = None) -> None:
             cases["qmix_grucell_loop_reference"] = make_learner("qmix", GRUCellLoopAgent)
         for name, ms in bench_updates(cases, t, args.repeats).items():
             row(f"update_{name}_b32_t{t}_a5", "ms_per_update", ms, "ms")
+    if not args.skip_trama:
+        bench_trama(args.trama_updates)
     bench_buffer()
     bench_float16()
     if not args.skip_train:

@@ -7,9 +7,9 @@ plain functions; the fixtures below only wrap them.
 from __future__ import annotations
 
 import json
-import sys
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pandas as pd
@@ -109,4 +109,6 @@ def runs_root(tmp_path: Path) -> Path:
 @pytest.fixture
 def rf():
     """This module's helpers (write_run, eval_rows, ramp, ...), without importing a module named conftest."""
-    return sys.modules[__name__]
+    # globals(), not sys.modules[__name__]: every tests/*/conftest.py is imported as "conftest".
+    return SimpleNamespace(**{k: v for k, v in globals().items() if not k.startswith("_")})
+

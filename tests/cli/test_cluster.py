@@ -12,8 +12,6 @@ from sklearn.metrics import adjusted_rand_score, normalized_mutual_info_score
 from typer.testing import CliRunner
 
 from trama_cli.cli.app import app
-from trama_cli.learn import methods
-from trama_cli.learn.trama_method import build_trama
 from trama_cli.trama.cluster_report import ASSIGNMENT_COLUMNS
 
 TINY = [
@@ -28,16 +26,12 @@ TINY = [
 def runs(tmp_path_factory):
     threads = torch.get_num_threads()  # module fixtures run before any per-test thread fixture
     torch.set_num_threads(1)
-    mp = pytest.MonkeyPatch()
-    if "trama" not in methods.METHODS:  # until the core's METHODS map lists it
-        mp.setitem(methods.METHODS, "trama", build_trama)
     root = tmp_path_factory.mktemp("runs")
     for method in ("trama", "qmix"):
         result = CliRunner().invoke(app, ["train", "surcomb3", "--method", method, "--t-max", "300", "--batch-envs", "4",
                                           "--runs-dir", str(root), *(TINY if method == "trama" else TINY[:12])])
         assert result.exit_code == 0, result.output
     yield root
-    mp.undo()
     torch.set_num_threads(threads)
 
 

@@ -7,7 +7,6 @@ import pytest
 import torch
 
 from trama_cli import schema
-from trama_cli.learn import methods
 from trama_cli.learn.loop import build, train
 from trama_cli.learn.runner import run_episodes
 from trama_cli.learn.trama_method import (
@@ -17,7 +16,6 @@ from trama_cli.learn.trama_method import (
     TramaMethod,
     TramaQMIX,
     TramaQPLEX,
-    build_trama,
     majority_class,
     state_mask,
 )
@@ -33,12 +31,6 @@ TRAMA_TINY = [
     "trama.cluster_interval_episodes=40",
     "trama.classifier_epochs=50",
 ]
-
-
-@pytest.fixture(autouse=True)
-def _trama_registered(monkeypatch):
-    if "trama" not in methods.METHODS:  # until the core's METHODS map lists it
-        monkeypatch.setitem(methods.METHODS, "trama", build_trama)
 
 
 def _cfg(make_config, extra=None, t_max=1500, seed=0):

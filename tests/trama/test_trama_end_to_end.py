@@ -22,8 +22,7 @@ from typer.testing import CliRunner
 
 from trama_cli import schema
 from trama_cli.cli.app import app
-from trama_cli.learn import methods
-from trama_cli.learn.trama_method import build_trama
+from trama_cli.config import load_config_yaml
 from trama_cli.runs import read_metrics
 
 SEED = 0
@@ -45,9 +44,6 @@ def run_dir(tmp_path_factory):
     # idle worker threads fight every other process on a shared 2-core machine (a 10x slowdown seen).
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
-    mp = pytest.MonkeyPatch()
-    if "trama" not in methods.METHODS:  # until the core's METHODS map lists it
-        mp.setitem(methods.METHODS, "trama", build_trama)
     root = tmp_path_factory.mktemp("runs")
     args = ["train", "surcomb3", "--method", "trama", "--t-max", "20000", "--batch-envs", "32", "--seed", str(SEED),
             "--runs-dir", str(root)]
@@ -56,7 +52,6 @@ def run_dir(tmp_path_factory):
     result = CliRunner().invoke(app, args)
     assert result.exit_code == 0, result.output
     yield root / "surcomb3" / "trama" / f"trama_seed{SEED}"
-    mp.undo()
     torch.set_num_threads(threads)
 
 
@@ -83,3 +78,44 @@ def test_cluster_command_on_the_final_checkpoint_agrees_with_tasks(run_dir):
     summary = json.loads((out / "summary.json").read_text())
     assert summary["init"] == "trained_centroids"
     assert summary["ari"] >= MIN_CLUSTER_ARI, summary
+
+
+def test_train_options_are_recorded_in_config_and_name():
+    from trama_cli.cli.train import resolve_new_config
+
+    cfg = resolve_new_config("surcomb3", "trama", 1, 100, 2, [], mixer="qmix", n_cl="auto", ablation="one-hot,no-init")
+    assert cfg.trama.mixer == "qmix" and cfg.trama.adaptive_n_cl and cfg.trama.n_cl is None
+    assert not cfg.trama.centroid_carry_over and cfg.trama.class_repr == "one_hot"
+    assert cfg.label == "trama-qmix+no-init+one-hot"
+    assert resolve_new_config("surcomb3", "trama", 0, None, None, []).label == "trama"
+    assert resolve_new_config("surcomb3", "trama", 0, None, None, [], n_cl="6").trama.n_cl == 6
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        (["--method", "qplex", "--mixer", "qmix"], "only apply to TRAMA"),
+        (["--method", "qmix", "--ablation", "jt"], "only apply to TRAMA"),
+        (["--method", "trama", "--ablation", "jt,nope"], "unknown ablation 'nope'"),
+        (["--method", "trama", "--n-cl", "1"], "--n-cl must be an integer >= 2 or 'auto'"),
+        (["--method", "trama", "--mixer", "vdn"], "--mixer must be one of qplex, qmix"),
+    ],
+)
+def test_bad_trama_options_fail_before_any_write(tmp_path, extra, message):
+    result = CliRunner().invoke(app, ["train", "surcomb3", "--t-max", "10", "--runs-dir", str(tmp_path), *extra])
+    assert result.exit_code == 2
+    lines = [line for line in result.output.splitlines() if line.strip()]
+    assert len(lines) == 1 and message in lines[0]
+    assert not any(tmp_path.iterdir())
+
+
+def test_ablation_run_is_named_after_its_ablations(tmp_path):
+    result = CliRunner().invoke(app, [
+        "train", "surcomb3", "--method", "trama", "--ablation", "no-init,jt", "--t-max", "60", "--batch-envs", "2",
+        "--runs-dir", str(tmp_path), "--set", "learner.batch_size_episodes=2", "--set", "test.episodes=2",
+        "--set", "buffer.capacity_episodes=8",
+    ])
+    assert result.exit_code == 0, result.output
+    run = tmp_path / "surcomb3" / "trama" / "trama+no-init+jt_seed0"
+    cfg = load_config_yaml((run / "config.yaml").read_text())
+    assert cfg.label == "trama+no-init+jt" and cfg.trama.coverage_index == "jt" and not cfg.trama.centroid_carry_over

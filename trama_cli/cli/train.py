@@ -21,12 +21,28 @@ from trama_cli.runs import RunFolder, load_checkpoint_file, run_dir_for
 
 
 def resolve_new_config(
-    task: str, method: str, seed: int, t_max: int | None, batch_envs: int | None, overrides: list[str]
+    task: str,
+    method: str,
+    seed: int,
+    t_max: int | None,
+    batch_envs: int | None,
+    overrides: list[str],
+    *,
+    mixer: str | None = None,
+    n_cl: str | None = None,
+    ablation: str | None = None,
 ) -> Config:
-    """The full config of a new run: CLI options, then --set overrides, then task-dependent defaults."""
+    """The full config of a new run: CLI options, then --set overrides, then task-dependent defaults.
+
+    TRAMA's --mixer / --n-cl / --ablation set the trama section; the run's label (and so its default name)
+    records the mixer and the ablations, e.g. "trama+no-init+jt"."""
     from trama_cli.tasks import get_task
+    from trama_cli.trama.config import run_label, with_cli_options
 
     check_method(method)
+    given = [flag for flag, v in (("--mixer", mixer), ("--n-cl", n_cl), ("--ablation", ablation)) if v is not None]
+    if given and method != "trama":
+        raise UserError(f"{', '.join(given)} only apply to TRAMA; add --method trama or drop them")
     resolved = get_task(task)
     cfg = Config(task=resolved.name, method=method, seed=seed)
     if t_max is not None:
@@ -39,6 +55,11 @@ def resolve_new_config(
             raise UserError(f"set {key} with the {'TASK argument' if key == 'task' else '--method option'}, not --set")
     if cfg.explore.epsilon_anneal_steps is None:
         cfg = replace(cfg, explore=replace(cfg.explore, epsilon_anneal_steps=resolved.epsilon_anneal_steps))
+    if method == "trama":
+        cfg = replace(cfg, trama=with_cli_options(cfg.trama, mixer=mixer, n_cl=n_cl, ablation=ablation))
+        cfg.trama.resolved_n_cl(cfg.task)  # a task without a paper n_cl needs --n-cl, before any write
+        if not any(o.split("=", 1)[0].strip() == "label" for o in overrides):
+            cfg = replace(cfg, label=run_label(cfg.trama))
     validate(cfg)
     return cfg
 
@@ -133,11 +154,18 @@ def register(app: App) -> None:
         runs_dir: Path = typer.Option(Path("runs"), "--runs-dir", help="Root folder of run folders."),
         name: str = typer.Option(None, "--name", help="Run id (default: <label>_seed<S>)."),
         resume: Path = typer.Option(None, "--resume", help="Continue this run folder from its latest checkpoint."),
+        mixer: str = typer.Option(None, "--mixer", help="TRAMA only: value-factorisation mixer, qplex (paper) or qmix."),
+        n_cl: str = typer.Option(None, "--n-cl", help="TRAMA only: number of trajectory classes K, or auto (adaptive)."),
+        ablation: str = typer.Option(
+            None, "--ablation", help="TRAMA only: comma-separated ablations no-init, jt, one-hot (combinable)."
+        ),
     ) -> None:
         """Train a method on a task; writes runs/<task>/<method>/<run_id>/."""
         console = Console()
         if resume is not None:
-            if task is not None or overrides or name is not None or batch_envs is not None:
+            if task is not None or overrides or name is not None or batch_envs is not None or any(
+                v is not None for v in (mixer, n_cl, ablation)
+            ):
                 raise UserError("with --resume the configuration comes from RUN_DIR/config.yaml; only --t-max may be given")
             run = RunFolder.open(resume)
             cfg = run.load_config()
@@ -158,7 +186,9 @@ def register(app: App) -> None:
         else:
             if task is None:
                 raise UserError("missing TASK; e.g. `trama train surcomb4 --method qmix` (or --resume RUN_DIR)")
-            cfg = resolve_new_config(task, method, seed, t_max, batch_envs, overrides)
+            cfg = resolve_new_config(
+                task, method, seed, t_max, batch_envs, overrides, mixer=mixer, n_cl=n_cl, ablation=ablation
+            )
             path = run_dir_for(runs_dir, cfg, name)
             if path.exists():
                 raise UserError(f"run folder {path} already exists; pass --resume {path} to continue it, or --name NEW")

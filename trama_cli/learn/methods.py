@@ -3,7 +3,7 @@
 A `Method` owns what differs between methods: which mixer, an optional extra agent input, extra networks
 and losses, extra buffer fields, and loop hooks. The learner and the training loop call the hooks below at
 fixed points; every default is a no-op, so VDN/QMIX/QPLEX are just "which mixer". Methods are built from
-one visible name -> constructor map, METHODS ("trama" is added there by the TRAMA module).
+one visible name -> constructor map, METHODS ("trama" builds learn/trama_method.py on QPLEX or QMIX).
 
 Hook points (where they are called):
 - `extra_dim`, `rollout_begin`, `rollout_step`: runner, every step; supply `extra` [B, A, E] for the
@@ -167,7 +167,14 @@ class QPLEX(Method):
 
 MethodFactory = Callable[[Config, EnvSpec, torch.Generator], Method]
 
-METHODS: dict[str, MethodFactory] = {"vdn": VDN, "qmix": QMIX, "qplex": QPLEX}
+def _trama(cfg: Config, spec: EnvSpec, generator: torch.Generator) -> Method:
+    # Imported here: TRAMA's classes (learn/trama_method.py) subclass QPLEX / QMIX above.
+    from trama_cli.learn.trama_method import build_trama
+
+    return build_trama(cfg, spec, generator)
+
+
+METHODS: dict[str, MethodFactory] = {"vdn": VDN, "qmix": QMIX, "qplex": QPLEX, "trama": _trama}
 
 
 def check_method(name: str) -> None:
