@@ -153,10 +153,10 @@ class Config:
     """One training run. Top-level keys name the run; sections hold the hyperparameters."""
 
     task: str = "surcomb4"
-    """Task name from the task registry (trama envs list)."""
+    """Task name from the task registry (`trama tasks`)."""
 
-    method: str = "qmix"
-    """Learning method: vdn, qmix, qplex (and trama)."""
+    method: str = "trama"
+    """Learning method: trama (the paper's method) or a baseline: vdn, qmix, qplex."""
 
     seed: int = 0
     """Root seed; every random stream of the run derives from it."""

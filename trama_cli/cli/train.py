@@ -109,7 +109,7 @@ class ProgressReporter:
             time.monotonic() - self.last_print >= self.every or counters.t_env >= self.t_max
         ):
             self.last_print, self.last_t = time.monotonic(), counters.t_env
-            eta = (self.t_max - counters.t_env) / sps if sps > 0 else float("inf")
+            eta = max(self.t_max - counters.t_env, 0) / sps if sps > 0 else float("inf")
             self.console.print(
                 f"t_env {counters.t_env}/{self.t_max}  episodes {counters.episode}  {sps:.0f} steps/s  "
                 f"eta {eta / 60:.1f} min  {test}".rstrip(),
@@ -146,7 +146,7 @@ def register(app: App) -> None:
     @app.command("train")
     def train_cmd(
         task: str = typer.Argument(None, help="Task name (see `trama tasks`); not used with --resume."),
-        method: str = typer.Option("qmix", "--method", help=f"Learning method: {', '.join(METHODS)}."),
+        method: str = typer.Option("trama", "--method", help=f"Learning method: {', '.join(METHODS)}."),
         seed: int = typer.Option(0, "--seed", help="Root seed of every random stream."),
         t_max: int = typer.Option(None, "--t-max", help="Env steps to train for (default: config t_max)."),
         batch_envs: int = typer.Option(None, "--batch-envs", help="Environments stepped in lock-step (B)."),
@@ -197,7 +197,8 @@ def register(app: App) -> None:
             counters = run_training(run, cfg, resume=False, console=console)
         console.print(
             f"done: t_env {counters.t_env}, episodes {counters.episode}, best test return "
-            f"{counters.best_test_return:.3f}; run folder {run.path}"
+            f"{counters.best_test_return:.3f}; run folder {run.path}",
+            soft_wrap=True,  # keep the path on one line, copyable
         )
 
     @app.command("evaluate")
