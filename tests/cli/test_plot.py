@@ -141,3 +141,14 @@ def test_out_that_is_a_file_is_refused_and_left_alone(runs, tmp_path):
     res = invoke("plot", "learning-curves", runs, "--out", out)
     assert res.exit_code == 2 and "is a file" in res.output
     assert out.read_text() == "keep me"
+
+
+def test_without_run_folders_plot_reads_the_default_runs_folder(runs, tmp_path, monkeypatch):
+    monkeypatch.chdir(runs.parent)  # holds runs/, as `trama train` leaves it
+    res = invoke("plot", "cumulative-return")
+    assert res.exit_code == 0, res.output
+    table = pd.read_csv(runs.parent / "figures" / "cumulative_return.csv")
+    assert {"qmix", "trama", "trama+no-init"} <= set(table["label"])
+    monkeypatch.chdir(tmp_path / "runs" / "surcomb4")  # no runs/ below: one line, exit 2
+    res = invoke("plot", "cumulative-return")
+    assert res.exit_code == 2 and "no run folders given" in res.output

@@ -18,7 +18,17 @@ from trama_cli.analysis.specs import ID_TOKEN, parse_task_spec, resolve_for_run
 from trama_cli.cli.common import App
 from trama_cli.errors import UserError
 
+DEFAULT_RUNS = Path("runs")
 DEFAULT_OUT = Path("ood_eval")
+
+
+def default_run_dirs(run_dirs: list[Path] | None, example: str) -> list[Path]:
+    """The given run folders, else ./runs (`trama train`'s default --runs-dir) when it exists."""
+    if run_dirs:
+        return list(run_dirs)
+    if not DEFAULT_RUNS.is_dir():
+        raise UserError(f"no run folders given and ./{DEFAULT_RUNS} does not exist; pass run folders, e.g. {example}")
+    return [DEFAULT_RUNS]
 
 
 def register(app: App) -> None:
@@ -32,7 +42,7 @@ def check_out_dir(out: Path) -> None:
 
 
 def ood_eval(
-    run_dirs: list[Path] = typer.Argument(None, help="Run folders, or folders above them (e.g. runs/surcomb4)."),
+    run_dirs: list[Path] = typer.Argument(None, help="Run folders, or folders above them (e.g. runs/surcomb4); default: ./runs."),
     tasks: str | None = typer.Option(None, "--tasks", help="Task SPEC: ranges and lists, e.g. 'id,ood1..ood5' (id = each run's own task)."),
     episodes: int = typer.Option(50, "--episodes", help="Greedy episodes per model and task (paper: 50; 4 models x 50 = 200 per method)."),
     seed: int = typer.Option(0, "--seed", help="Evaluation seed (the same for every model and task)."),
@@ -48,7 +58,7 @@ def ood_eval(
     (each model the mean of its episodes), the best per row marked *; TRAMA runs add the predictor
     confidence and the share of episodes flagged OOD at --threshold, with a box plot.
     """
-    runs = find_runs(run_dirs or [])
+    runs = find_runs(default_run_dirs(run_dirs, "trama ood-eval runs/surcomb4 --tasks id,ood1..ood5"))
     if tasks is None:
         raise UserError("say which tasks to evaluate on, e.g. --tasks id,ood1..ood5")
     task_list = parse_task_spec(tasks)

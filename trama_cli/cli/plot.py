@@ -17,7 +17,7 @@ from trama_cli.analysis.pred_accuracy import write_accuracy
 from trama_cli.analysis.runs_index import Run, find_runs, group_by_label, read_eval
 from trama_cli.analysis.specs import parse_steps, parse_task_spec, resolve_for_run
 from trama_cli.analysis.tables import write_table
-from trama_cli.cli.ood import check_out_dir
+from trama_cli.cli.ood import check_out_dir, default_run_dirs
 from trama_cli.errors import UserError
 
 PLOT_KINDS = {
@@ -64,7 +64,7 @@ def _default_out(kind: str, paths: list[Path]) -> Path:
 
 def plot(
     kind: str | None = typer.Argument(None, help="One of: " + "; ".join(f"{k} ({v})" for k, v in PLOT_KINDS.items())),
-    run_dirs: list[Path] = typer.Argument(None, help="Run folders or folders above them; embedding: one run folder or cluster output."),
+    run_dirs: list[Path] = typer.Argument(None, help="Run folders or folders above them (default: ./runs); embedding: one run folder or cluster output."),
     out: Path | None = typer.Option(None, "--out", help="Output folder. Default: RUN_DIR/figures for embedding, ./figures for the multi-run kinds."),
     pdf: bool = typer.Option(False, "--pdf", help="Write the figure as PDF instead of PNG."),
     band: str = typer.Option("std", "--band", help="Curve band: " + "; ".join(f"{k} = {v}" for k, v in BANDS.items())),
@@ -74,9 +74,7 @@ def plot(
 ) -> None:
     """Make one figure (PNG, or PDF with --pdf) plus the CSV behind it, e.g. `trama plot learning-curves runs/surcomb4`."""
     kind = _kind(kind, PLOT_KINDS, "plot")
-    paths = list(run_dirs or [])
-    if not paths:
-        raise UserError(f"no run folders given; pass one or more RUN_DIRs, e.g. trama plot {kind} runs/surcomb4")
+    paths = default_run_dirs(run_dirs, f"trama plot {kind} runs/surcomb4")
     if band not in BANDS:
         raise UserError(f"unknown --band {band!r}; choose one of {', '.join(BANDS)}")
     if max_return is not None and not max_return > 0:
