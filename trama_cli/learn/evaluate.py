@@ -7,6 +7,7 @@ surcomb4); a task whose obs/state/action sizes differ is a UserError naming the 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -14,6 +15,8 @@ import pandas as pd
 import torch
 
 from trama_cli import schema
+from trama_cli.config import Config
+from trama_cli.envs.api import BatchedEnv
 from trama_cli.learn.loop import (
     EnvFactory,
     build_agent_and_method,
@@ -22,11 +25,43 @@ from trama_cli.learn.loop import (
     derive_seed,
     load_model_state,
 )
-from trama_cli.learn.methods import EnvSpec
+from trama_cli.learn.methods import EnvSpec, Method
 from trama_cli.learn.runner import run_episodes
+from trama_cli.nets.agent import RNNAgent
 from trama_cli.runs import RunFolder, atomic_write_text, load_checkpoint_file
 
 MAX_ENVS_PER_ROUND = 64
+
+
+@dataclass
+class LoadedPolicy:
+    """A run's saved policy, rebuilt and ready for greedy episodes on `env`."""
+
+    cfg: Config
+    checkpoint_dir: Path
+    env: BatchedEnv
+    agent: RNNAgent
+    method: Method
+
+
+def load_policy(
+    run_dir: Path, task: str, n_envs: int, seed: int, checkpoint: str = "latest", env_factory: EnvFactory | None = None
+) -> LoadedPolicy:
+    """Open a run folder, build an env of `task` with the run's backend, and load the checkpoint's networks.
+
+    Corrupt checkpoints and shape mismatches between the run and `task` are UserErrors.
+    """
+    run = RunFolder.open(Path(run_dir))
+    cfg = run.load_config()
+    path = run.resolve_checkpoint(checkpoint)
+    state = load_checkpoint_file(path / "state.pt")
+    env = (env_factory or default_env_factory(cfg.env.backend))(task, n_envs, derive_seed(seed, "eval"))
+    spec = EnvSpec.from_env_info(env.env_info)
+    check_compatible(state, cfg.method, spec, str(path))
+    agent, method, learner = build_agent_and_method(cfg, spec)
+    load_model_state(learner, method, state, str(path))
+    agent.eval()
+    return LoadedPolicy(cfg, path, env, agent, method)
 
 
 def evaluate_run(
@@ -46,20 +81,10 @@ def evaluate_run(
 
     if episodes < 1:
         raise UserError(f"--episodes must be >= 1 (got {episodes})")
-    run = RunFolder.open(Path(run_dir))
-    cfg = run.load_config()
-    task_name = task or cfg.task
-    factory = env_factory or default_env_factory(cfg.env.backend)
-    path = run.resolve_checkpoint(checkpoint)
-    state = load_checkpoint_file(path / "state.pt")
-
+    task_name = task or RunFolder.open(Path(run_dir)).load_config().task
     n_envs = min(episodes, MAX_ENVS_PER_ROUND)
-    env = factory(task_name, n_envs, derive_seed(seed, "eval"))
-    spec = EnvSpec.from_env_info(env.env_info)
-    check_compatible(state, cfg.method, spec, str(path))
-    agent, method, learner = build_agent_and_method(cfg, spec)
-    load_model_state(learner, method, state, str(path))
-    agent.eval()
+    policy = load_policy(run_dir, task_name, n_envs, seed, checkpoint, env_factory)
+    cfg, env, agent, method = policy.cfg, policy.env, policy.agent, policy.method
 
     generator = torch.Generator().manual_seed(derive_seed(seed, "explore"))
     columns: dict[str, list] = {c: [] for c in schema.EVAL_COLUMNS}

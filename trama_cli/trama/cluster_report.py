@@ -28,19 +28,11 @@ import pandas as pd
 import torch
 
 from trama_cli.errors import UserError
-from trama_cli.learn.evaluate import MAX_ENVS_PER_ROUND
-from trama_cli.learn.loop import (
-    EnvFactory,
-    build_agent_and_method,
-    check_compatible,
-    default_env_factory,
-    derive_seed,
-    load_model_state,
-)
-from trama_cli.learn.methods import EnvSpec
+from trama_cli.learn.evaluate import MAX_ENVS_PER_ROUND, load_policy
+from trama_cli.learn.loop import EnvFactory, derive_seed
 from trama_cli.learn.runner import run_episodes
 from trama_cli.learn.trama_method import CLASS_FIELD, TramaMethod, majority_class, state_mask
-from trama_cli.runs import RunFolder, atomic_write_text, load_checkpoint_file
+from trama_cli.runs import RunFolder, atomic_write_text
 from trama_cli.trama.clustering import TrajectoryClusterer
 
 ASSIGNMENT_COLUMNS = [
@@ -89,15 +81,9 @@ def cluster_run(
 ) -> tuple[ClusterReport, str]:
     """Run `episodes` greedy episodes with the run's model, embed and cluster them; returns (report, name)."""
     run = check_request(run_dir, episodes, n_cl)
-    cfg = run.load_config()
-    path = run.resolve_checkpoint(checkpoint)
-    state = load_checkpoint_file(path / "state.pt")
-    n_envs = min(episodes, MAX_ENVS_PER_ROUND)
-    env = (env_factory or default_env_factory(cfg.env.backend))(cfg.task, n_envs, derive_seed(seed, "eval"))
-    spec = EnvSpec.from_env_info(env.env_info)
-    check_compatible(state, cfg.method, spec, str(path))
-    agent, method, learner = build_agent_and_method(cfg, spec)
-    load_model_state(learner, method, state, str(path))
+    policy = load_policy(run.path, run.load_config().task, min(episodes, MAX_ENVS_PER_ROUND), seed, checkpoint,
+                         env_factory)
+    cfg, path, env, agent, method = policy.cfg, policy.checkpoint_dir, policy.env, policy.agent, policy.method
     assert isinstance(method, TramaMethod)
     k = n_cl if n_cl is not None else method.n_cl
     if episodes <= k:
