@@ -1,6 +1,5 @@
 """`trama ood-eval` in-process, with evaluate_run replaced by a synthetic evaluator (schema.EVAL_COLUMNS rows)."""
 
-import importlib.util
 import sys
 import types
 from pathlib import Path
@@ -8,21 +7,13 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+import run_factory as rf
 import yaml
 from typer.testing import CliRunner
 
 from trama_cli import schema
 from trama_cli.cli.app import app
 
-
-def _factory():
-    spec = importlib.util.spec_from_file_location("analysis_run_factory", Path(__file__).parents[1] / "analysis" / "conftest.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
-rf = _factory()
 TASK_INDEX = {"surcomb4": 0, "ood1": 1, "ood2": 2, "ood3": 3}
 
 

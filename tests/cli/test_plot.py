@@ -1,25 +1,16 @@
 """`trama plot KIND` on small synthetic run folders: a non-empty image plus a CSV with the expected columns."""
 
-import importlib.util
 from pathlib import Path
 
 import pandas as pd
 import pytest
+import run_factory as rf
 from matplotlib.image import imread
 from typer.testing import CliRunner
 
 from trama_cli import schema
 from trama_cli.cli.app import app
 
-
-def _factory():
-    spec = importlib.util.spec_from_file_location("analysis_run_factory", Path(__file__).parents[1] / "analysis" / "conftest.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
-rf = _factory()
 CURVE_COLUMNS = ["task", "label", "key", "t_env", "mean", "lower", "upper", "n_runs", "band"]
 
 

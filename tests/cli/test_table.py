@@ -1,23 +1,13 @@
 """`trama table KIND` on synthetic run folders and benchmark CSVs: CSV/Markdown/LaTeX with the statistic named."""
 
-import importlib.util
-from pathlib import Path
 
 import pandas as pd
 import pytest
+import run_factory as rf
 from typer.testing import CliRunner
 
 from trama_cli.cli.app import app
 
-
-def _factory():
-    spec = importlib.util.spec_from_file_location("analysis_run_factory", Path(__file__).parents[1] / "analysis" / "conftest.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
-rf = _factory()
 TABLE_COLUMNS = ["table", "statistic", "row", "column", "mean", "spread", "n", "best"]
 
 

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import pytest
-import torch
 
 from trama_cli.config import Config, apply_overrides
 from trama_cli.envs.matrix_game import CueMatchEnv
@@ -22,22 +21,15 @@ TINY = [
 ]
 
 
-def tiny_config(method: str = "qmix", t_max: int = 1500, seed: int = 0, extra: list[str] | None = None) -> Config:
+def tiny_config(
+    method: str = "qmix", t_max: int = 1500, seed: int = 0, extra: list[str] | None = None
+) -> Config:
     cfg = Config(task="cue_match", method=method, seed=seed, t_max=t_max, batch_envs=8)
     return apply_overrides(cfg, TINY + (extra or []))
 
 
 def cue_factory(n_agents: int = 2, n_actions: int = 4) -> EnvFactory:
     return lambda task, n_envs, seed: CueMatchEnv(n_envs, seed, n_agents=n_agents, n_actions=n_actions)
-
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    # Two cores are shared by several test suites; one thread keeps timings stable and results identical.
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
 
 
 @pytest.fixture

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterator
-
 import pytest
 import torch
 
@@ -18,15 +16,6 @@ from trama_cli.nets.trajectory_class import (
 )
 
 F_IN, K = 10, 3
-
-
-@pytest.fixture(autouse=True)
-def one_torch_thread() -> Iterator[None]:
-    # tiny tensors: intra-op threads only add contention on a shared 2-core machine
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
 
 
 @pytest.mark.parametrize(("B", "T", "A"), [(2, 7, 3), (1, 4, 1), (3, 1, 5), (0, 3, 2)])

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterator
-
 import pytest
 import torch
 
@@ -11,15 +9,6 @@ from trama_cli.nets.vqvae import PAD_CODE, StateVQVAE, codes_in_use
 from trama_cli.trama.coverage import batch_coverage_weights
 
 S, B, T, C = 12, 3, 9, 32
-
-
-@pytest.fixture(autouse=True)
-def one_torch_thread() -> Iterator[None]:
-    # tiny tensors: intra-op threads only add contention on a shared 2-core machine
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
 
 
 @pytest.fixture
