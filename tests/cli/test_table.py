@@ -90,7 +90,7 @@ def test_computational_costs_from_benchmark_csv(tmp_path):
 
 @pytest.mark.parametrize(
     ("args", "fragment"),
-    [(("bogus", "{runs}"), "unknown table kind 'bogus'"), ((), "trama table KIND"), (("ood",), "nothing given to tabulate"),
+    [(("bogus", "{runs}"), "unknown table kind 'bogus'"), ((), "trama table KIND"), (("ood",), "no run folders given"),
      (("ood", "{runs}"), "no eval/ood_*.csv rows"), (("prediction-accuracy", "{runs}"), "no TRAMA runs"),
      (("computational-costs", "{bad_csv}"), "lacks columns"), (("ood", "{runs}", "--tasks", "ood0"), "unknown task")],
 )

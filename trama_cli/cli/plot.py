@@ -113,9 +113,9 @@ def table(
 ) -> None:
     """Write one of the paper's tables as CSV, Markdown and LaTeX; each states the statistic it shows."""
     kind = _kind(kind, TABLE_KINDS, "table")
-    items = list(paths or [])
-    if not items:
-        raise UserError(f"nothing given to tabulate; pass run folders (or benchmark CSVs), e.g. trama table {kind} runs/")
+    if kind == "computational-costs" and not paths:
+        raise UserError("pass benchmark CSVs, e.g. python benchmarks/train_throughput.py > costs.csv; trama table computational-costs costs.csv")
+    items = default_run_dirs(paths, f"trama table {kind} runs/surcomb4")
     check_out_dir(out)
     if kind == "computational-costs":
         written = write_table(computational_costs_table(read_benchmarks(items)), out, "computational_costs")
