@@ -111,7 +111,9 @@ def test_ood_eval_rerun_is_reproducible(runs, tmp_path, fake_eval):
      (("--tasks", "ood1", "--episodes", "0"), "--episodes must be at least 1"),
      (("--tasks", "ood1", "--threshold", "1.5"), "--threshold"), (("--episodes", "3"), "--tasks id,ood1..ood5")],
 )
-def test_bad_input_is_one_line_exit_2_and_writes_nothing(runs, tmp_path, fake_eval, args, fragment):
+def test_bad_input_is_one_line_exit_2_and_writes_nothing(runs, tmp_path, monkeypatch, fake_eval, args, fragment):
+    (tmp_path / "cwd").mkdir()
+    monkeypatch.chdir(tmp_path / "cwd")  # no ./runs to fall back on
     out = tmp_path / "ood"
     run_args = (runs,) if args else ("--tasks", "ood1")
     res = invoke("ood-eval", *run_args, *args, "--out", out)

@@ -94,7 +94,9 @@ def test_computational_costs_from_benchmark_csv(tmp_path):
      (("ood", "{runs}"), "no eval/ood_*.csv rows"), (("prediction-accuracy", "{runs}"), "no TRAMA runs"),
      (("computational-costs", "{bad_csv}"), "lacks columns"), (("ood", "{runs}", "--tasks", "ood0"), "unknown task")],
 )
-def test_bad_input_one_line_exit_2(tmp_path, args, fragment):
+def test_bad_input_one_line_exit_2(tmp_path, monkeypatch, args, fragment):
+    (tmp_path / "cwd").mkdir()
+    monkeypatch.chdir(tmp_path / "cwd")  # no ./runs to fall back on
     runs = tmp_path / "runs"
     rf.write_run(runs, method="qmix")
     bad_csv = tmp_path / "bad.csv"
