@@ -6,8 +6,8 @@ What each hook does (B episodes, T transitions / T+1 state slots, A agents, F ba
 - learner: the Q-networks are fed the *recorded* classes through f_g (online f_g carries TD gradients,
   a target copy follows the learner's target schedule); pi_zeta is re-run over the batch for its
   cross-entropy against the episode labels (weight lambda_zeta), in the RL optimiser.
-- VQ-VAE on the global state, its own Adam: loss every update (so vqvae/... rows average correctly),
-  an optimiser step every n_freq^vq episodes. Code-index sequences are written when an episode is
+- VQ-VAE on the global state, its own Adam: a loss and optimiser step every n_freq^vq episodes (every
+  update reports the latest step's losses, so vqvae/... rows are those of the trained model). Code-index sequences are written when an episode is
   stored and refreshed (current encoder) whenever it is sampled.
 - every n_psi episodes: K-means of trajectory embeddings with centroid carry-over, labels written to
   the buffer, classifier f_psi trained; f_psi labels sampled episodes that have no label yet.
