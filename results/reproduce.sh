@@ -34,6 +34,6 @@ for seed in 0 1 2; do printf '%s %s\n' trama "$seed" qplex "$seed" qmix "$seed";
 .venv/bin/trama ood-eval "$RUNS/surcomb4" --tasks id,ood1..ood5 --episodes 50 --out "$OUT/ood_eval"
 .venv/bin/trama plot learning-curves "$RUNS/surcomb4" --band std --out "$OUT/figures"
 .venv/bin/trama plot cumulative-return "$RUNS/surcomb4" --out "$OUT/figures"
-.venv/bin/trama plot prediction-accuracy "$RUNS/surcomb4" --t-env 50k,100k --out "$OUT/figures"
+.venv/bin/trama plot prediction-accuracy "$RUNS/surcomb4" --t-env "$((T_MAX / 2000))k,$((T_MAX / 1000))k" --out "$OUT/figures"
 .venv/bin/trama table training-time "$RUNS/surcomb4" --out "$OUT/tables"
-.venv/bin/trama table prediction-accuracy "$RUNS/surcomb4" --t-env 50k,100k --out "$OUT/tables"
+.venv/bin/trama table prediction-accuracy "$RUNS/surcomb4" --t-env "$((T_MAX / 2000))k,$((T_MAX / 1000))k" --out "$OUT/tables"

@@ -1,7 +1,7 @@
 task: surcomb4
 method: qmix
 seed: 0
-t_max: 100000
+t_max: 200000
 batch_envs: 8
 label: ''
 agent:

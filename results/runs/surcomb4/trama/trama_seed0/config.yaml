@@ -1,7 +1,7 @@
 task: surcomb4
 method: trama
 seed: 0
-t_max: 100000
+t_max: 200000
 batch_envs: 8
 label: trama
 agent:
