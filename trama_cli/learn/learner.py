@@ -94,21 +94,23 @@ class QLearner:
         avail[..., 0] |= ~avail.any(dim=-1)
         q_taken = chosen_q(q[:, :-1], batch.actions)  # [B, T, A]
         q_max = q[:, :-1].detach().masked_fill(~avail[:, :-1], -1e7).max(dim=-1).values
-        actions_onehot = F.one_hot(batch.actions, n_actions).float()
-        rows = b * t
-        state_now = batch.state[:, :-1].reshape(rows, -1)
-        q_tot, aux = self.mixer(
-            q_taken.reshape(rows, a), state_now, actions_onehot.reshape(rows, a, n_actions), q_max.reshape(rows, a)
+        # The mixers work per (episode, step): mix only the real transitions, then scatter back to [B, T].
+        real = mask.reshape(-1).nonzero().squeeze(1)  # [R]
+        actions_onehot = F.one_hot(batch.actions.reshape(-1, a)[real], n_actions).float()  # [R, A, n]
+        q_tot_real, aux = self.mixer(
+            q_taken.reshape(-1, a)[real], batch.state[:, :-1].reshape(b * t, -1)[real], actions_onehot,
+            q_max.reshape(-1, a)[real],
         )
+        q_tot = q_tot_real.new_zeros(b * t).index_copy(0, real, q_tot_real)
         with torch.no_grad():
             tq_chosen, tq_max, best = bootstrap_values(q[:, 1:], q_target[:, 1:], avail[:, 1:], self.cfg.double_q)
-            best_onehot = F.one_hot(best, n_actions).float()
-            q_tot_next, _ = self.target_mixer(
-                tq_chosen.reshape(rows, a),
-                batch.state[:, 1:].reshape(rows, -1),
-                best_onehot.reshape(rows, a, n_actions),
-                tq_max.reshape(rows, a),
+            q_tot_next_real, _ = self.target_mixer(
+                tq_chosen.reshape(-1, a)[real],
+                batch.state[:, 1:].reshape(b * t, -1)[real],
+                F.one_hot(best.reshape(-1, a)[real], n_actions).float(),
+                tq_max.reshape(-1, a)[real],
             )
+            q_tot_next = q_tot_next_real.new_zeros(b * t).index_copy(0, real, q_tot_next_real)
             targets = td_targets(batch.reward, batch.terminated, q_tot_next.view(b, t), self.cfg.gamma)
         td_loss, td_abs = masked_td_loss(q_tot.view(b, t), targets, mask)
         loss = td_loss + aux

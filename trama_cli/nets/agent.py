@@ -3,7 +3,8 @@
 Input per agent and step = [obs, last-action one-hot, agent-id one-hot, extra] -> 64 -> ReLU -> GRU(64)
 -> n_actions. `extra` is a method's per-agent vector (TRAMA's 32-d class representation g; empty for
 the baselines). The recurrence never depends on Q-values, so a whole batch of sequences is unrolled by
-one `nn.GRU` call; the hidden state is always passed in and returned, nothing is cached on the module.
+one `nn.GRU` call (a rollout step by ATen's fused `gru_cell`); the hidden state is always passed in and
+returned, nothing is cached on the module.
 """
 
 from __future__ import annotations
@@ -64,8 +65,18 @@ class RNNAgent(nn.Module):
 
     def step(self, inputs: torch.Tensor, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """One step: inputs [B, A, F], h [B, A, H] -> (q [B, A, n_actions], h' [B, A, H])."""
-        q, h_next = self.unroll(inputs.unsqueeze(1), h)
-        return q.squeeze(1), h_next
+        b, a, _ = inputs.shape
+        if inputs.shape[-1] != self.input_dim:
+            raise ValueError(f"agent input has {inputs.shape[-1]} features, expected {self.input_dim}")
+        x = F.relu(self.fc1(inputs)).reshape(b * a, self.hidden_dim)
+        h_next = gru_step(self.rnn, x, h.reshape(b * a, self.hidden_dim))
+        return self.fc2(h_next).view(b, a, self.n_actions), h_next.view(b, a, self.hidden_dim)
+
+
+def gru_step(rnn: nn.GRU, x: torch.Tensor, h: torch.Tensor) -> torch.Tensor:
+    """One step of a one-layer `nn.GRU` on x [N, I], h [N, H] -> h' [N, H], by ATen's fused cell: the same
+    maths as `rnn(x[:, None], h[None])` with a third of the dispatch overhead, which dominates at rollout sizes."""
+    return torch.gru_cell(x, h, rnn.weight_ih_l0, rnn.weight_hh_l0, rnn.bias_ih_l0, rnn.bias_hh_l0)
 
 
 def epsilon_at(t_env: int, start: float, finish: float, anneal_steps: int) -> float:

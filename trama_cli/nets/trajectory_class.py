@@ -11,6 +11,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from trama_cli.nets.agent import gru_step
+
 
 class ClassPredictor(nn.Module):
     """pi_zeta: per-agent Linear(F -> H) -> ReLU -> GRU(H) -> Linear(H -> K) logits, shared by agents."""
@@ -48,8 +50,9 @@ class ClassPredictor(nn.Module):
     def step(self, x: torch.Tensor, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """One rollout step: x [B, A, F], h [B, A, H] -> logits [B, A, K], next h [B, A, H]."""
         self._check(x, h, 3)
-        logits, h_next = self(x[:, None], h)
-        return logits[:, 0], h_next
+        B, A, _ = x.shape
+        h_next = gru_step(self.gru, F.relu(self.fc_in(x)).reshape(B * A, self.hidden_dim), h.reshape(B * A, self.hidden_dim))
+        return self.fc_out(h_next).view(B, A, self.n_cl), h_next.view(B, A, self.hidden_dim)
 
 
 def mask_inactive_classes(logits: torch.Tensor, n_active: int) -> torch.Tensor:
