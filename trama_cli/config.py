@@ -218,6 +218,8 @@ def validate(cfg: Config) -> None:
         raise UserError("explore.epsilon_anneal_steps must be >= 1 or null")
     if not 0.0 <= cfg.learner.gamma <= 1.0:
         raise UserError(f"learner.gamma must be in [0, 1] (got {cfg.learner.gamma})")
+    if cfg.env.backend not in ("sim", "sc2"):  # trama_cli.envs.BACKENDS, not imported here to stay light
+        raise UserError(f"env.backend must be sim or sc2 (got {cfg.env.backend!r}); e.g. --backend sim")
 
 
 # ---------------------------------------------------------------------------------------------------------

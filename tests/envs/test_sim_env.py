@@ -65,7 +65,7 @@ def test_unavailable_action_raises_when_validating():
 def test_make_env_rejects_bad_backend_options_and_names():
     with pytest.raises(UserError, match="unknown backend"):
         make_env("surcomb4", 1, 0, backend="jax")
-    with pytest.raises(UserError, match="not available yet"):
+    with pytest.raises(UserError, match=r"trama-cli\[sc2\]"):
         make_env("surcomb4", 1, 0, backend="sc2")
     with pytest.raises(UserError, match="enemy_obs_gate"):
         make_env("surcomb4", 1, 0, enemy_obs_gate="all")

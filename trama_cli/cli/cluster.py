@@ -3,10 +3,15 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import typer
 
 from trama_cli.cli.common import App
+from trama_cli.cli.envs import BACKEND_HELP, Backend
+
+if TYPE_CHECKING:
+    from trama_cli.envs.api import BatchedEnv
 
 
 def register(app: App) -> None:
@@ -19,12 +24,22 @@ def register(app: App) -> None:
         episodes: int = typer.Option(64, "--episodes", help="Greedy episodes to embed and cluster."),
         n_cl: int = typer.Option(None, "--n-cl", help="Number of classes (default: the run's current n_cl)."),
         seed: int = typer.Option(0, "--seed", help="Seed of the episodes and of K-means."),
+        backend: Backend = typer.Option(None, "--backend", help=f"{BACKEND_HELP} Default: the run's backend."),
     ) -> None:
         """Writes RUN_DIR/clusters/<name>/: assignments.csv, centroids.csv, summary.json, embedding.png."""
+        from trama_cli.learn.evaluate import envs_per_round
+        from trama_cli.learn.loop import default_env_factory
         from trama_cli.trama.cluster_report import check_request, cluster_run, write_report
 
-        check_request(run_dir, episodes, n_cl)  # bad input fails before any episode runs or file is written
-        report, name = cluster_run(run_dir, checkpoint=checkpoint, episodes=episodes, n_cl=n_cl, seed=seed)
+        run = check_request(run_dir, episodes, n_cl)  # bad input fails before any episode runs or file is written
+        on = backend.value if backend is not None else run.load_config().env.backend  # default: the run's backend
+        make = default_env_factory(on)
+
+        def factory(task: str, n_envs: int, env_seed: int) -> BatchedEnv:
+            return make(task, envs_per_round(n_envs, on), env_seed)  # sc2: a few games per round
+
+        report, name = cluster_run(run_dir, checkpoint=checkpoint, episodes=episodes, n_cl=n_cl, seed=seed,
+                                   env_factory=factory)
         out = write_report(run_dir, report, name)
         s = report.summary
         fmt = lambda v: "n/a" if v is None else f"{v:.3f}"  # noqa: E731

@@ -1,9 +1,11 @@
-"""`trama tasks` (the task registry) and `trama rollout` (reference policies on the simulator)."""
+"""`trama tasks` (the task registry) and `trama rollout` (reference policies on a backend), plus the
+`--backend` choice every command that builds envs shares."""
 
 from __future__ import annotations
 
 import json
 from enum import StrEnum
+from typing import Any
 
 import torch
 import typer
@@ -18,6 +20,16 @@ from trama_cli.tasks import TASKS, Task, get_task
 class Policy(StrEnum):
     random = "random"
     scripted = "scripted"
+
+
+class Backend(StrEnum):
+    """Where episodes run (trama_cli.envs.BACKENDS)."""
+
+    sim = "sim"
+    sc2 = "sc2"
+
+
+BACKEND_HELP = "sim: the embedded simulator; sc2: real StarCraft II via SMACv2 (optional, see README)."
 
 
 def _console() -> Console:
@@ -57,22 +69,46 @@ def tasks(json_out: bool = typer.Option(False, "--json", help="Print the registr
     _console().print(table)
 
 
-def run_rollout(task_name: str, policy: str, episodes: int, seed: int, batch: int) -> dict[str, object]:
+def run_rollout(task_name: str, policy: str, episodes: int, seed: int, batch: int,
+                backend: str = "sim") -> dict[str, object]:
     """Roll out `episodes` episodes in rounds of `batch` lock-step envs; per-episode and summary stats.
 
     Every round resets all envs and runs until all have ended; the first `episodes` episodes in
     (round, env) order are kept, so the result does not depend on which episodes end first.
+    The scripted policy reads the simulator's unit state, so it needs backend "sim".
     """
-    from trama_cli.envs import make_env
-    from trama_cli.envs.policies import random_actions, scripted_actions
+    from trama_cli.envs import close_env, make_env
 
     task = get_task(task_name)
     if episodes < 1:
         raise UserError(f"--episodes must be at least 1, got {episodes}")
     if batch < 1:
         raise UserError(f"--batch must be at least 1, got {batch}")
+    if policy == "scripted" and backend != "sim":
+        raise UserError(f"the scripted policy reads the simulator's unit state; use --policy random with --backend {backend}")
     batch = min(batch, episodes)
-    env = make_env(task, batch, seed=seed)
+    env = make_env(task, batch, seed=seed, backend=backend)
+    try:
+        returns, wins, lengths, ids = _rounds(env, policy, episodes, batch, seed)
+    finally:
+        close_env(env)  # the sc2 backend ends its games
+    labels = env.task_labels
+
+    def summary(sel: list[int]) -> dict[str, float]:
+        r = torch.tensor([returns[i] for i in sel])
+        return {"episodes": len(sel), "win_rate": sum(wins[i] for i in sel) / len(sel),
+                "return_mean": float(r.mean()), "return_std": float(r.std(unbiased=False)),
+                "length_mean": sum(lengths[i] for i in sel) / len(sel)}
+
+    per_task = {labels[t]: summary([i for i, x in enumerate(ids) if x == t]) for t in sorted(set(ids))}
+    return {"task": task.name, "policy": policy, "seed": seed, "backend": backend,
+            "overall": summary(list(range(len(returns)))), "per_task": per_task}
+
+
+def _rounds(env: Any, policy: str, episodes: int, batch: int, seed: int) -> tuple[list, list, list, list]:
+    """Per-episode (returns, wins, lengths, task ids) of the first `episodes` episodes."""
+    from trama_cli.envs.policies import random_actions, scripted_actions
+
     gen = torch.Generator().manual_seed(seed + 1)
     returns, wins, lengths, ids = [], [], [], []
     with torch.inference_mode():
@@ -97,18 +133,7 @@ def run_rollout(task_name: str, policy: str, episodes: int, seed: int, batch: in
             wins += won.tolist()
             lengths += length.tolist()
             ids += task_ids.tolist()
-    returns, wins, lengths, ids = returns[:episodes], wins[:episodes], lengths[:episodes], ids[:episodes]
-    labels = env.task_labels
-
-    def summary(sel: list[int]) -> dict[str, float]:
-        r = torch.tensor([returns[i] for i in sel])
-        return {"episodes": len(sel), "win_rate": sum(wins[i] for i in sel) / len(sel),
-                "return_mean": float(r.mean()), "return_std": float(r.std(unbiased=False)),
-                "length_mean": sum(lengths[i] for i in sel) / len(sel)}
-
-    per_task = {labels[t]: summary([i for i, x in enumerate(ids) if x == t]) for t in sorted(set(ids))}
-    return {"task": task.name, "policy": policy, "seed": seed, "overall": summary(list(range(len(returns)))),
-            "per_task": per_task}
+    return returns[:episodes], wins[:episodes], lengths[:episodes], ids[:episodes]
 
 
 def rollout(
@@ -117,14 +142,15 @@ def rollout(
     episodes: int = typer.Option(32, help="Number of episodes."),
     seed: int = typer.Option(0, help="Seed of the env batch and the policy."),
     batch: int = typer.Option(32, help="Envs stepped in lock-step."),
+    backend: Backend = typer.Option(Backend.sim, "--backend", help=BACKEND_HELP),
     json_out: bool = typer.Option(False, "--json", help="Print the result as JSON."),
 ) -> None:
     """Roll out a reference policy: win rate, return mean ± std, episode length, overall and per task id."""
-    result = run_rollout(task, policy.value, episodes, seed, batch)
+    result = run_rollout(task, policy.value, episodes, seed, batch, backend.value)
     if json_out:
         typer.echo(json.dumps(result, indent=2))
         return
-    table = Table(title=f"{result['task']}: policy {policy.value}, seed {seed}, simulator backend")
+    table = Table(title=f"{result['task']}: policy {policy.value}, seed {seed}, backend {backend.value}")
     for col in ("task id", "episodes", "win rate", "return (mean ± std)", "length"):
         table.add_column(col)
     rows = [("overall", result["overall"])] + list(result["per_task"].items())  # type: ignore[union-attr]

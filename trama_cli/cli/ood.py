@@ -16,6 +16,7 @@ from trama_cli.analysis.outputs import write_csv_atomic
 from trama_cli.analysis.runs_index import find_runs, group_by_label
 from trama_cli.analysis.specs import ID_TOKEN, parse_task_spec, resolve_for_run
 from trama_cli.cli.common import App
+from trama_cli.cli.envs import BACKEND_HELP, Backend
 from trama_cli.errors import UserError
 
 DEFAULT_RUNS = Path("runs")
@@ -51,6 +52,7 @@ def ood_eval(
     out: Path = typer.Option(DEFAULT_OUT, "--out", help="Folder for the combined rows, tables (CSV, Markdown, LaTeX) and figures."),
     pdf: bool = typer.Option(False, "--pdf", help="Write figures as PDF instead of PNG."),
     reps: int = typer.Option(50_000, "--reps", help="Bootstrap resamples for the IQM and probability-of-improvement CIs."),
+    backend: Backend = typer.Option(None, "--backend", help=f"{BACKEND_HELP} Default: each run's backend."),
 ) -> None:
     """Evaluate every model on each task of SPEC; write per-episode rows and the OOD tables.
 
@@ -74,6 +76,7 @@ def ood_eval(
     except ImportError:
         raise UserError("evaluation needs the training core (trama_cli.learn.evaluate); install the full package") from None
 
+    on_backend = {} if backend is None else {"backend": backend.value}  # default: each run's own backend
     jobs = [(run, task) for run in runs for task in resolve_for_run(task_list, run.task)]
     per_run: list[tuple[Path, str, pd.DataFrame]] = []
     on_terminal = sys.stderr.isatty()
@@ -84,7 +87,8 @@ def ood_eval(
             progress.update(bar, description=what)
             if not on_terminal:
                 typer.echo(f"evaluating {what}")
-            rows = evaluate_run(run.path, task=task, episodes=episodes, seed=seed, checkpoint=checkpoint)
+            rows = evaluate_run(run.path, task=task, episodes=episodes, seed=seed, checkpoint=checkpoint,
+                                **on_backend)
             missing = [c for c in schema.EVAL_COLUMNS if c not in rows.columns]
             if missing:
                 raise UserError(f"evaluation of {run.path} on {task} returned no {', '.join(missing)}; update trama")

@@ -13,7 +13,9 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
 from trama_cli import schema
 from trama_cli.cli.common import App
+from trama_cli.cli.envs import BACKEND_HELP, Backend
 from trama_cli.config import Config, apply_overrides, validate
+from trama_cli.envs import close_env
 from trama_cli.errors import UserError
 from trama_cli.learn.loop import Counters, EnvFactory, build_agent_and_method, default_env_factory, train
 from trama_cli.learn.methods import METHODS, EnvSpec, check_method
@@ -31,8 +33,11 @@ def resolve_new_config(
     mixer: str | None = None,
     n_cl: str | None = None,
     ablation: str | None = None,
+    backend: str | None = None,
 ) -> Config:
     """The full config of a new run: CLI options, then --set overrides, then task-dependent defaults.
+
+    --backend (when given) sets env.backend after the --set overrides.
 
     TRAMA's --mixer / --n-cl / --ablation set the trama section; the run's label (and so its default name)
     records the mixer and the ablations, e.g. "trama+no-init+jt"."""
@@ -50,6 +55,8 @@ def resolve_new_config(
     if batch_envs is not None:
         cfg = replace(cfg, batch_envs=batch_envs)
     cfg = apply_overrides(cfg, overrides)
+    if backend is not None:
+        cfg = replace(cfg, env=replace(cfg.env, backend=backend))
     for key in ("task", "method"):
         if any(o.split("=", 1)[0].strip() == key for o in overrides):
             raise UserError(f"set {key} with the {'TASK argument' if key == 'task' else '--method option'}, not --set")
@@ -65,12 +72,17 @@ def resolve_new_config(
 
 
 def preflight(cfg: Config) -> None:
-    """Build one env and the method's networks, so a bad backend or method x task fails before any write."""
+    """Build one env and the method's networks, so a bad backend or method x task fails before any write.
+
+    On backend sc2 this checks that SMACv2 and StarCraft II are installed; the game itself does not start.
+    """
     env = default_env_factory(cfg.env.backend)(cfg.task, 1, 0)
     try:
         build_agent_and_method(cfg, EnvSpec.from_env_info(env.env_info))
     except ValueError as err:
         raise UserError(f"{cfg.method} cannot run on {cfg.task}: {err}") from None
+    finally:
+        close_env(env)  # sc2: end the worker processes
 
 
 class ProgressReporter:
@@ -159,12 +171,13 @@ def register(app: App) -> None:
         ablation: str = typer.Option(
             None, "--ablation", help="TRAMA only: comma-separated ablations no-init, jt, one-hot (combinable)."
         ),
+        backend: Backend = typer.Option(None, "--backend", help=f"{BACKEND_HELP} Default: config env.backend (sim)."),
     ) -> None:
         """Train a method on a task; writes runs/<task>/<method>/<run_id>/."""
         console = Console()
         if resume is not None:
             if task is not None or overrides or name is not None or batch_envs is not None or any(
-                v is not None for v in (mixer, n_cl, ablation)
+                v is not None for v in (mixer, n_cl, ablation, backend)
             ):
                 raise UserError("with --resume the configuration comes from RUN_DIR/config.yaml; only --t-max may be given")
             run = RunFolder.open(resume)
@@ -187,7 +200,8 @@ def register(app: App) -> None:
             if task is None:
                 raise UserError("missing TASK; e.g. `trama train surcomb4 --method qmix` (or --resume RUN_DIR)")
             cfg = resolve_new_config(
-                task, method, seed, t_max, batch_envs, overrides, mixer=mixer, n_cl=n_cl, ablation=ablation
+                task, method, seed, t_max, batch_envs, overrides, mixer=mixer, n_cl=n_cl, ablation=ablation,
+                backend=None if backend is None else backend.value,
             )
             path = run_dir_for(runs_dir, cfg, name)
             if path.exists():
@@ -208,11 +222,13 @@ def register(app: App) -> None:
         task: str = typer.Option(None, "--task", help="Task to evaluate on (default: the run's task)."),
         episodes: int = typer.Option(32, "--episodes", help="Greedy episodes."),
         seed: int = typer.Option(0, "--seed", help="Evaluation seed."),
+        backend: Backend = typer.Option(None, "--backend", help=f"{BACKEND_HELP} Default: the run's backend."),
     ) -> None:
         """Greedy episodes of a saved policy; per-episode rows under RUN_DIR/eval/, mean ± std printed."""
         from trama_cli.learn.evaluate import evaluate_run, summary, write_eval
 
-        frame = evaluate_run(run_dir, task=task, episodes=episodes, seed=seed, checkpoint=checkpoint)
+        frame = evaluate_run(run_dir, task=task, episodes=episodes, seed=seed, checkpoint=checkpoint,
+                             backend=None if backend is None else backend.value)
         task_name = str(frame["task"].iloc[0])
         out = write_eval(run_dir, frame, checkpoint, task_name, seed)
         s = summary(frame)

@@ -16,6 +16,7 @@ import torch
 
 from trama_cli import schema
 from trama_cli.config import Config
+from trama_cli.envs import close_env
 from trama_cli.envs.api import BatchedEnv
 from trama_cli.learn.loop import (
     EnvFactory,
@@ -31,6 +32,13 @@ from trama_cli.nets.agent import RNNAgent
 from trama_cli.runs import RunFolder, atomic_write_text, load_checkpoint_file
 
 MAX_ENVS_PER_ROUND = 64
+MAX_SC2_ENVS_PER_ROUND = 8
+"""Games at once on the real StarCraft II: each env is a game process of several hundred MiB."""
+
+
+def envs_per_round(episodes: int, backend: str) -> int:
+    """How many envs evaluate `episodes` episodes in rounds on `backend`."""
+    return min(episodes, MAX_ENVS_PER_ROUND if backend == "sim" else MAX_SC2_ENVS_PER_ROUND)
 
 
 @dataclass
@@ -45,9 +53,10 @@ class LoadedPolicy:
 
 
 def load_policy(
-    run_dir: Path, task: str, n_envs: int, seed: int, checkpoint: str = "latest", env_factory: EnvFactory | None = None
+    run_dir: Path, task: str, n_envs: int, seed: int, checkpoint: str = "latest", env_factory: EnvFactory | None = None,
+    *, backend: str | None = None,
 ) -> LoadedPolicy:
-    """Open a run folder, build an env of `task` with the run's backend, and load the checkpoint's networks.
+    """Open a run folder, build an env of `task` on `backend` (None: the run's), and load the checkpoint's networks.
 
     Corrupt checkpoints and shape mismatches between the run and `task` are UserErrors.
     """
@@ -55,11 +64,15 @@ def load_policy(
     cfg = run.load_config()
     path = run.resolve_checkpoint(checkpoint)
     state = load_checkpoint_file(path / "state.pt")
-    env = (env_factory or default_env_factory(cfg.env.backend))(task, n_envs, derive_seed(seed, "eval"))
-    spec = EnvSpec.from_env_info(env.env_info)
-    check_compatible(state, cfg.method, spec, str(path))
-    agent, method, learner = build_agent_and_method(cfg, spec)
-    load_model_state(learner, method, state, str(path))
+    env = (env_factory or default_env_factory(backend or cfg.env.backend))(task, n_envs, derive_seed(seed, "eval"))
+    try:
+        spec = EnvSpec.from_env_info(env.env_info)
+        check_compatible(state, cfg.method, spec, str(path))
+        agent, method, learner = build_agent_and_method(cfg, spec)
+        load_model_state(learner, method, state, str(path))
+    except BaseException:
+        close_env(env)  # an sc2 env's games end with the error
+        raise
     agent.eval()
     return LoadedPolicy(cfg, path, env, agent, method)
 
@@ -71,8 +84,10 @@ def evaluate_run(
     seed: int = 0,
     checkpoint: str = "latest",
     env_factory: EnvFactory | None = None,
+    backend: str | None = None,
 ) -> pd.DataFrame:
-    """`episodes` greedy episodes of the run's policy on `task` (None = the run's own task).
+    """`episodes` greedy episodes of the run's policy on `task` (None = the run's own task), on `backend`
+    (None = the run's configured backend; the sc2 games are ended before returning).
 
     Returns one row per episode: schema.EVAL_COLUMNS, then schema.TRAMA_EVAL_COLUMNS (NaN unless the
     method fills them) and any other method columns. Same arguments, same machine: same rows.
@@ -81,11 +96,18 @@ def evaluate_run(
 
     if episodes < 1:
         raise UserError(f"--episodes must be >= 1 (got {episodes})")
-    task_name = task or RunFolder.open(Path(run_dir)).load_config().task
-    n_envs = min(episodes, MAX_ENVS_PER_ROUND)
-    policy = load_policy(run_dir, task_name, n_envs, seed, checkpoint, env_factory)
-    cfg, env, agent, method = policy.cfg, policy.env, policy.agent, policy.method
+    run_cfg = RunFolder.open(Path(run_dir)).load_config()
+    task_name = task or run_cfg.task
+    n_envs = envs_per_round(episodes, backend or run_cfg.env.backend)
+    policy = load_policy(run_dir, task_name, n_envs, seed, checkpoint, env_factory, backend=backend)
+    try:
+        return _episode_rows(policy, task_name, episodes, n_envs, seed)
+    finally:
+        close_env(policy.env)  # the sc2 backend ends its games
 
+
+def _episode_rows(policy: LoadedPolicy, task_name: str, episodes: int, n_envs: int, seed: int) -> pd.DataFrame:
+    cfg, env, agent, method = policy.cfg, policy.env, policy.agent, policy.method
     generator = torch.Generator().manual_seed(derive_seed(seed, "explore"))
     columns: dict[str, list] = {c: [] for c in schema.EVAL_COLUMNS}
     extra: dict[str, list] = {c: [] for c in schema.TRAMA_EVAL_COLUMNS}
