@@ -70,6 +70,10 @@ class LearnerConfig:
     double_q: bool = True
     """Pick the bootstrap action with the online network, value it with the target network."""
 
+    fuse_companion_gru: bool = True
+    """Unroll a method's companion GRU (TRAMA's pi_zeta) together with the agent's as one wider GRU when torch
+    uses two or more threads (nets/fused_gru.py: the same maths, faster on a 2-core CPU; slower on one)."""
+
     timeout_is_terminal: bool = True
     """True: an episode that hits the time limit is terminal, no bootstrap (the authors' code and every
     PyMARL SMAC result: continuing_episode False; the paper is silent). False: the time-limit rule,

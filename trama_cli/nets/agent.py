@@ -54,14 +54,20 @@ class RNNAgent(nn.Module):
 
     def unroll(self, inputs: torch.Tensor, h0: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """inputs [B, T, A, F], h0 [B, A, H] -> (q [B, T, A, n_actions], h_T [B, A, H])."""
+        b, t, a, _ = inputs.shape
+        out, h_t = self.rnn(self.features(inputs), h0.reshape(1, b * a, self.hidden_dim))
+        return self.head(out, b, a), h_t.reshape(b, a, self.hidden_dim)
+
+    def features(self, inputs: torch.Tensor) -> torch.Tensor:
+        """inputs [B, T, A, F] -> the GRU's input sequences [B*A, T, H] (fc1 first: H < F features to move)."""
         if inputs.shape[-1] != self.input_dim:
             raise ValueError(f"agent input has {inputs.shape[-1]} features, expected {self.input_dim}")
         b, t, a, _ = inputs.shape
-        # fc1 first (64 < F features to move), then [B, T, A, H] -> [B*A, T, H]: one GRU call for all sequences.
-        x = F.relu(self.fc1(inputs)).permute(0, 2, 1, 3).reshape(b * a, t, self.hidden_dim)
-        out, h_t = self.rnn(x, h0.reshape(1, b * a, self.hidden_dim))
-        q = self.fc2(out).reshape(b, a, t, self.n_actions).permute(0, 2, 1, 3)
-        return q, h_t.reshape(b, a, self.hidden_dim)
+        return F.relu(self.fc1(inputs)).permute(0, 2, 1, 3).reshape(b * a, t, self.hidden_dim)
+
+    def head(self, out: torch.Tensor, b: int, a: int) -> torch.Tensor:
+        """GRU outputs [B*A, T, H] -> q [B, T, A, n_actions]."""
+        return self.fc2(out).reshape(b, a, out.shape[1], self.n_actions).permute(0, 2, 1, 3)
 
     def step(self, inputs: torch.Tensor, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """One step: inputs [B, A, F], h [B, A, H] -> (q [B, A, n_actions], h' [B, A, H])."""
