@@ -21,6 +21,7 @@ import torch
 
 from trama_cli import schema
 from trama_cli.config import Config
+from trama_cli.envs import close_env
 from trama_cli.envs.api import BatchedEnv
 from trama_cli.errors import UserError
 from trama_cli.learn.buffer import ReplayBuffer
@@ -346,6 +347,8 @@ def train(
         return counters
     finally:
         metrics.close()
+        for env in (c.env, c.test_env):  # the sc2 backend's games end with the run, not at interpreter exit
+            close_env(env)
 
 
 def _train_rows(acc: Accumulator, epsilon: float, t_env: int, wall_s: float) -> dict[str, float]:
