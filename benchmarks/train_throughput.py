@@ -193,8 +193,15 @@ def main(argv: list[str] | None = None) -> None:
         cases = {m: make_learner(m) for m in ("qmix", "qplex", "vdn")}
         if t == 100:
             cases["qmix_grucell_loop_reference"] = make_learner("qmix", GRUCellLoopAgent)
-        for name, ms in bench_updates(cases, t, args.repeats).items():
+        times = bench_updates(cases, t, args.repeats)
+        for name, ms in times.items():
             row(f"update_{name}_b32_t{t}_a5", "ms_per_update", ms, "ms")
+        row(f"update_qplex_vs_qmix_b32_t{t}_a5", "ratio", times["qplex"] / times["qmix"], "x")
+        if t == 100:
+            # The target as a ratio: 60 ms where the GRUCell loop takes about 95 ms on its machine.
+            ratio = times["qmix"] / times["qmix_grucell_loop_reference"]
+            row("update_qmix_vs_grucell_loop_b32_t100_a5", "ratio", ratio, "x")
+            row("update_qmix_vs_grucell_loop_b32_t100_a5", "target_ratio_60_over_95", 60 / 95, "x")
     if not args.skip_trama:
         bench_trama(args.trama_updates)
     bench_buffer()
