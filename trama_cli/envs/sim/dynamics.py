@@ -9,6 +9,7 @@ victim and applied at once (simultaneous resolution, so mutual kills are possibl
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import torch
@@ -24,18 +25,46 @@ REACH_TOLERANCE = 1e-3
 MAP_MAX = 32.0 - 1e-3
 
 
+@dataclass(frozen=True)
+class Consts:
+    """0-dim float32 constants of the per-tick arithmetic.
+
+    An op given a Python float wraps it into a fresh tensor on every call (~1 us each at small B,
+    where per-op overhead dominates); a prebuilt 0-dim tensor holds the same float32 value, so the
+    results are bit-identical.
+    """
+
+    zero: torch.Tensor
+    eps: torch.Tensor  # 1e-6: floor of divisors
+    spill_eps: torch.Tensor  # 1e-4: see apply_damage
+    two: torch.Tensor
+    min_damage: torch.Tensor
+    map_max: torch.Tensor
+    dt: torch.Tensor
+
+
+@functools.lru_cache(maxsize=16)
+def consts(device: torch.device, dt: float) -> Consts:
+    def c(v: float) -> torch.Tensor:
+        return torch.tensor(v, dtype=torch.float32, device=device)
+
+    return Consts(c(0.0), c(1e-6), c(1e-4), c(2.0), c(U.MIN_DAMAGE_PER_HIT), c(MAP_MAX), c(dt))
+
+
 def pairwise(pos: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """pos [B, U, 2] -> (diff [B, U, U, 2] = pos_j - pos_i, dist [B, U, U])."""
     diff = pos[:, None, :, :] - pos[:, :, None, :]
     return diff, torch.hypot(diff[..., 0], diff[..., 1])
 
 
-def agent_offsets(pos: torch.Tensor, n_agents: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """From each agent to every unit: dx, dy, dist, each [B, A, U] (contiguous; used once per step)."""
-    x, y = pos[..., 0], pos[..., 1]
-    dx = x[:, None, :] - x[:, :n_agents, None]
-    dy = y[:, None, :] - y[:, :n_agents, None]
-    return dx, dy, torch.hypot(dx, dy)
+def agent_offsets(pos: torch.Tensor, n_agents: int) -> torch.Tensor:
+    """From each agent to every unit: [B, A, U, 3] = (dist, dx, dy), one buffer so that features
+    can scale all three with one op."""
+    b, u = pos.shape[:2]
+    off = torch.empty(b, n_agents, u, 3, device=pos.device)
+    torch.sub(pos.unsqueeze(1), pos[:, :n_agents].unsqueeze(2), out=off[..., 1:])
+    torch.hypot(off[..., 1], off[..., 2], out=off[..., 0])
+    return off
 
 
 def terrain_grid(terrain: str, device: torch.device) -> torch.Tensor | None:
@@ -115,6 +144,30 @@ class Plan:
     any_splash: bool
     any_burst: bool  # a baneling is among the splash units
     any_heal: bool
+    k: Consts
+
+
+@dataclass
+class Live:
+    """What depends only on which units are alive (given one step's orders): built at the first tick
+    of a step and rebuilt only after a tick in which some unit died (exactly the same values as
+    recomputing it every tick). All [B, U] unless noted."""
+
+    alive: torch.Tensor  # bool: s.alive this was built from
+    alive_f: torch.Tensor
+    active: torch.Tensor  # 1.0: a live unit ordered onto a live target
+    armed: torch.Tensor  # bool: active and able to fire on its target
+    moving: torch.Tensor  # 1.0: a live unit that walks this step (MOVE order, or active)
+    both: torch.Tensor  # [P, B] 1.0 where the pair shares a collision class and both are alive
+
+    @staticmethod
+    def build(s: SimState, p: Plan, pairs: Pairs) -> Live:
+        alive_f = s.alive.float()
+        active = p.targeting * alive_f.gather(1, p.tgt) * alive_f
+        alive_t = alive_f.t()  # [U, B]
+        both = pairs.collide * alive_t.index_select(0, pairs.i) * alive_t.index_select(0, pairs.j)
+        return Live(alive=s.alive, alive_f=alive_f, active=active, armed=(active * p.can_fire) > 0,
+                    moving=torch.maximum(p.is_move_f * alive_f, active), both=both)
 
 
 def plan(s: SimState, st: UnitTable, dt: float) -> Plan:
@@ -132,7 +185,7 @@ def plan(s: SimState, st: UnitTable, dt: float) -> Plan:
                 stop_at=torch.where(is_move, 0.0, reach), can_fire=can_fire.float(), speed=st.speed_per_loop * dt,
                 damage=per_hit * st.hits * direct, hits=st.hits * direct, heal_ok=heal_ok, splash=splash,
                 any_splash=bool(splash.any()), any_burst=bool((splash & (st.splash == 2)).any()),
-                any_heal=bool(heal_ok.any()))
+                any_heal=bool(heal_ok.any()), k=consts(s.hp.device, dt))
 
 
 def _splash(s: SimState, st: UnitTable, fire: torch.Tensor, n_agents: int, raw: torch.Tensor,
@@ -168,7 +221,7 @@ def _splash(s: SimState, st: UnitTable, fire: torch.Tensor, n_agents: int, raw: 
     hits.index_put_((b,), n, accumulate=True)
 
 
-def apply_damage(s: SimState, st: UnitTable, raw: torch.Tensor, hits: torch.Tensor) -> None:
+def apply_damage(s: SimState, st: UnitTable, raw: torch.Tensor, hits: torch.Tensor, k: Consts) -> None:
     """Shields absorb first; what spills to HP loses armor once per spilling hit (at least 0.5 per hit).
 
     raw [B, U]: summed damage of the tick's hits on each unit; hits [B, U]: their number. With
@@ -177,24 +230,33 @@ def apply_damage(s: SimState, st: UnitTable, raw: torch.Tensor, hits: torch.Tens
     absorbed = torch.minimum(s.shield, raw)
     spill = raw - absorbed
     # spill / mean hit, rounded up; 0 when nothing spills (then hp_loss is 0 too).
-    n_spill = (spill * hits / raw.clamp(min=1e-6) - 1e-4).ceil().clamp(min=0.0)
-    hp_loss = torch.maximum(spill - st.armor * n_spill, U.MIN_DAMAGE_PER_HIT * n_spill)
+    n_spill = (spill * hits / raw.clamp(min=k.eps) - k.spill_eps).ceil().clamp(min=k.zero)
+    hp_loss = torch.maximum(spill - st.armor * n_spill, k.min_damage * n_spill)
     s.shield = s.shield - absorbed
-    s.hp = (s.hp - hp_loss).clamp(min=0.0)
-    s.since_damage = s.since_damage * (raw <= 0)
+    s.hp = (s.hp - hp_loss).clamp(min=k.zero)
+    s.since_damage = torch.where(raw > k.zero, k.zero, s.since_damage)  # since_damage >= 0: = * (raw <= 0)
 
 
 def tick(s: SimState, st: UnitTable, p: Plan, pairs: Pairs, grid: torch.Tensor | None, dt: float,
-         n_agents: int) -> None:
-    """Advance every env by dt game loops, in place."""
-    alive_f = s.alive.float()
-    active = p.targeting * alive_f.gather(1, p.tgt) * alive_f  # a live unit ordered onto a live target
+         n_agents: int, live: Live | None = None) -> Live | None:
+    """Advance every env by dt game loops, in place.
+
+    `live`: the previous tick's return value within the same step (None at the first tick); the
+    caller passes it back so that alive-only quantities are rebuilt only after deaths.
+    """
+    k = p.k
+    first = live is None
+    if live is None:
+        live = Live.build(s, p, pairs)
     goal = torch.where(p.is_move, s.order_point, s.pos.gather(1, p.tgt2))
     to_goal = goal - s.pos
-    d_goal = torch.hypot(to_goal[..., 0], to_goal[..., 1])  # for a TARGET order: the distance to the target
-    fire_f = active * p.can_fire * ((d_goal <= p.reach) & (s.cooldown <= 0))
-    if bool(fire_f.any()):
-        fire = fire_f > 0
+    d_goal = torch.hypot(*to_goal.unbind(-1))  # for a TARGET order: the distance to the target
+    in_reach = d_goal <= p.reach
+    fire = live.armed & in_reach & (s.cooldown <= k.zero)
+    hp_changed = False
+    if fire.any().item():
+        hp_changed = True
+        fire_f = fire.float()
         raw = torch.zeros_like(s.hp).scatter_add_(1, p.tgt, p.damage * fire_f)
         hits = torch.zeros_like(s.hp).scatter_add_(1, p.tgt, p.hits * fire_f)
         splashing = fire & p.splash if p.any_splash else None
@@ -202,10 +264,11 @@ def tick(s: SimState, st: UnitTable, p: Plan, pairs: Pairs, grid: torch.Tensor |
             _splash(s, st, splashing, n_agents, raw, hits, p.any_burst)
             if p.any_burst:
                 s.hp = s.hp * ~(splashing & (st.splash == 2))  # a baneling dies in its own burst
-        apply_damage(s, st, raw, hits)
+        apply_damage(s, st, raw, hits, k)
         s.cooldown = s.cooldown + fire_f * st.cooldown  # a unit fires only with its cooldown at 0
     if p.any_heal:  # medivac: 9 HP per second at 1 energy per 3 HP while in reach of a hurt bio unit
-        healing = (active > 0) & p.heal_ok & (d_goal <= p.reach)
+        hp_changed = True
+        healing = (live.active > 0) & p.heal_ok & in_reach
         missing = (st.hp - s.hp).gather(1, p.tgt)
         amount = torch.minimum(torch.minimum(missing, s.energy * U.HP_PER_ENERGY),
                                torch.full_like(missing, U.HEAL_PER_LOOP * dt)) * healing
@@ -214,9 +277,8 @@ def tick(s: SimState, st: UnitTable, p: Plan, pairs: Pairs, grid: torch.Tensor |
 
     # Walk toward a MOVE point, or toward the target until it is within reach.
     # Dead units never move: their step is 0 and every pair with a dead unit has no push.
-    moving = torch.maximum(p.is_move_f * alive_f, active)
-    step = torch.minimum((d_goal - p.stop_at).clamp(min=0.0), p.speed) * moving
-    new_pos = s.pos + to_goal * (step / d_goal.clamp(min=1e-6))[..., None]
+    step = torch.minimum((d_goal - p.stop_at).clamp(min=k.zero), p.speed) * live.moving
+    new_pos = s.pos + to_goal * (step / d_goal.clamp(min=k.eps)).unsqueeze(-1)
 
     # Soft separation: each unit of an overlapping pair (same collision class, both alive) steps
     # back by half the overlap. Pair-major: [U, 2B] positions, one matmul to pair differences and
@@ -225,13 +287,11 @@ def tick(s: SimState, st: UnitTable, p: Plan, pairs: Pairs, grid: torch.Tensor |
     n_pairs = pairs.i.shape[0]
     flat = new_pos.permute(1, 2, 0).reshape(u, 2 * b)
     diff = (pairs.incidence @ flat).view(n_pairs, 2, b) + pairs.nudge  # [P, 2, B] pos_j - pos_i
-    dist = torch.hypot(diff[:, 0], diff[:, 1])  # [P, B]
-    alive_t = alive_f.t()  # [U, B]
-    both = pairs.collide * alive_t.index_select(0, pairs.i) * alive_t.index_select(0, pairs.j)
-    coef = (pairs.rsum - dist).clamp(min=0.0) * both / (2.0 * dist.clamp(min=1e-6))
-    push = pairs.incidence_t @ (diff * coef[:, None, :]).view(n_pairs, 2 * b)  # [U, 2B]
+    dist = torch.hypot(*diff.unbind(1))  # [P, B]
+    coef = (pairs.rsum - dist).clamp(min=k.zero) * live.both / (k.two * dist.clamp(min=k.eps))
+    push = pairs.incidence_t @ (diff * coef.unsqueeze(1)).view(n_pairs, 2 * b)  # [U, 2B]
     new_pos = new_pos + push.view(u, 2, b).permute(2, 0, 1)
-    new_pos = new_pos.clamp(0.0, MAP_MAX)
+    new_pos = new_pos.clamp(k.zero, k.map_max)
     if grid is not None:  # slide along walls: keep whichever axis stays pathable
         slide_x = torch.stack([new_pos[..., 0], s.pos[..., 1]], -1)
         slide_y = torch.stack([s.pos[..., 0], new_pos[..., 1]], -1)
@@ -240,9 +300,13 @@ def tick(s: SimState, st: UnitTable, p: Plan, pairs: Pairs, grid: torch.Tensor |
                                           torch.where(pathable(grid, slide_y)[..., None], slide_y, s.pos)))
     s.pos = new_pos
 
-    s.cooldown = (s.cooldown - dt).clamp(min=0.0)
-    s.since_damage = s.since_damage + dt
-    s.alive = s.hp > 0
+    s.cooldown = (s.cooldown - k.dt).clamp(min=k.zero)
+    s.since_damage = s.since_damage + k.dt
+    if hp_changed or first:  # hp changes only by damage and healing; alive is hp > 0
+        s.alive = s.hp > k.zero
+        if not torch.equal(s.alive, live.alive):
+            return None
+    return live
 
 
 def regenerate_shields(s: SimState, st: UnitTable, loops: float) -> None:

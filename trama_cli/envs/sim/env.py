@@ -20,7 +20,7 @@ from trama_cli.envs.sim.dynamics import (
     tick,
 )
 from trama_cli.envs.sim.enemy_ai import enemy_orders
-from trama_cli.envs.sim.features import make_layout, observe, ranges
+from trama_cli.envs.sim.features import make_layout, observe, ranges, unit_facts
 from trama_cli.envs.sim.spawn import Spawn, draw_spawn, full_health
 from trama_cli.envs.sim.state import MOVE, NO_ORDER, TARGET, SimState, unit_stats
 from trama_cli.envs.sim.units import TYPE_ID, unit_table
@@ -130,6 +130,7 @@ class SimEnv:
         self.has_slow_regen = bool((self.st.zerg | self.st.healer).any())
         self.has_healers = bool(self.st.healer[:, self.task.n_agents:].any())
         self.sight, self.shoot = ranges(self.task, self.st)
+        self.facts = unit_facts(self.layout, self.st, self.s.types)
         keep = None if mask is None else ~mask
         self._refresh(keep, tag_twice=True)
 
@@ -149,8 +150,9 @@ class SimEnv:
         prev_total = s.hp + s.shield
         dt = LOOPS_PER_STEP / self.ticks_per_step
         p = plan(s, self.st, dt)
+        live = None
         for _ in range(self.ticks_per_step):  # a loop over ticks, never over envs or units
-            tick(s, self.st, p, self.pairs, self.grid, dt, a)
+            live = tick(s, self.st, p, self.pairs, self.grid, dt, a, live)
         if self.has_shields:
             regenerate_shields(s, self.st, LOOPS_PER_STEP)
         if self.has_slow_regen:
@@ -242,10 +244,10 @@ class SimEnv:
         """Recompute obs/state/avail once; rows where keep [B] is True keep their cache and tags."""
         old_tagger = self.s.tagger.clone()
         a = self.task.n_agents
-        dx, dy, dist = agent_offsets(self.s.pos, a)
-        self._d_ae = dist[:, :, a:]  # reused by the enemy trigger at the next step (positions are unchanged)
-        obs, state, avail = observe(self.s, self.st, self.layout, self.sight, self.shoot, self.grid, self.gen,
-                                    dx, dy, dist, tag_twice)
+        off = agent_offsets(self.s.pos, a)
+        self._d_ae = off[:, :, a:, 0]  # reused by the enemy trigger at the next step (positions are unchanged)
+        obs, state, avail = observe(self.s, self.st, self.layout, self.facts, self.sight, self.shoot, self.grid,
+                                    self.gen, off, tag_twice)
         if keep is None or not hasattr(self, "_obs"):
             self._obs, self._state, self._avail = obs, state, avail
             return

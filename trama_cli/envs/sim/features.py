@@ -35,6 +35,20 @@ class Layout:
     move_dirs: torch.Tensor  # [4, 2]
     gate: str  # "smacv2_bug", "per_row" or "none"
     own_pos: bool
+    others_of_u: torch.Tensor  # [A * (A-1)] the same pairs as flat indices into [A, U] (agent, unit)
+    others_j: torch.Tensor  # [A * (A-1)] the other agent of each pair
+    action_ids: torch.Tensor  # [n_actions] long 0..n-1 (one-hot of last actions)
+
+
+@dataclass(frozen=True)
+class UnitFacts:
+    """What the features need that depends only on the unit types (rebuilt at every reset)."""
+
+    bits: torch.Tensor  # [B, U, T] type bits
+    shielded: torch.Tensor  # [B, U] bool: the type has shields
+    shield_den: torch.Tensor  # [B, U] max shield, floored at 1e-6
+    ally_healers: bool  # some agent is a medivac (target slots may be heal slots)
+    zero: torch.Tensor  # 0-dim 0.0 (cheaper than a Python float in per-step ops)
 
 
 def make_layout(task: Task, gate: str, device: torch.device) -> Layout:
@@ -42,10 +56,22 @@ def make_layout(task: Task, gate: str, device: torch.device) -> Layout:
     bits = torch.zeros(len(UNIT_NAMES), t, device=device)
     for i, name in enumerate(task.type_bit_order):
         bits[TYPE_ID[name], i] = 1.0
-    a = task.n_agents
-    others = torch.tensor([i * a + j for i in range(a) for j in range(a) if j != i], dtype=torch.long, device=device)
+    a, u = task.n_agents, task.n_agents + task.n_enemies
+    pairs = [(i, j) for i in range(a) for j in range(a) if j != i]
+
+    def longs(values: list[int]) -> torch.Tensor:
+        return torch.tensor(values, dtype=torch.long, device=device)
+
     return Layout(a, task.n_enemies, task.n_actions, task.ally_shield_bits == 1, task.enemy_shield_bits == 1,
-                  bits, others, torch.tensor(MOVE_DIRS, device=device), gate, task.obs_own_pos)
+                  bits, longs([i * a + j for i, j in pairs]), torch.tensor(MOVE_DIRS, device=device), gate,
+                  task.obs_own_pos, longs([i * u + j for i, j in pairs]), longs([j for _, j in pairs]),
+                  torch.arange(task.n_actions, device=device))
+
+
+def unit_facts(lay: Layout, st: UnitTable, types: torch.Tensor) -> UnitFacts:
+    return UnitFacts(bits=lay.type_bits[types], shielded=st.shield > 0, shield_den=st.shield.clamp(min=1e-6),
+                     ally_healers=bool(st.healer[:, :lay.n_agents].any()),
+                     zero=torch.zeros((), device=types.device))
 
 
 def ranges(task: Task, st: UnitTable) -> tuple[torch.Tensor, torch.Tensor]:
@@ -55,33 +81,38 @@ def ranges(task: Task, st: UnitTable) -> tuple[torch.Tensor, torch.Tensor]:
     return torch.full_like(st.sight, V1_SIGHT), torch.full_like(st.sight, V1_SHOOT)
 
 
-def avail_actions(s: SimState, st: UnitTable, lay: Layout, shoot: torch.Tensor, dist: torch.Tensor,
-                  grid: torch.Tensor | None) -> torch.Tensor:
+def avail_actions(s: SimState, st: UnitTable, lay: Layout, facts: UnitFacts, shoot: torch.Tensor,
+                  dist: torch.Tensor, grid: torch.Tensor | None) -> torch.Tensor:
     """[B, A, n] bool: dead -> no-op only; stop; moves onto pathable cells; targets within shoot range.
 
     dist [B, A, U]: agent-to-unit distances."""
     a, e = lay.n_agents, lay.n_enemies
-    alive = s.alive[:, :a]
-    moves = pathable(grid, s.pos[:, :a, None, :] + lay.move_dirs) & alive[..., None]  # [B, A, 4]
-    reach = dist <= shoot[:, :a, None]  # [B, A, U]
-    attack = reach[:, :, a:] & s.alive[:, None, a:]  # [B, A, E] enemy j alive, within range
-    # A medivac's slots address allies that are alive and not medivacs (never itself).
-    heal = reach[:, :, :a] & (s.alive[:, :a] & ~st.healer[:, :a])[:, None, :]  # [B, A, A]
+    alive = s.alive[:, :a].unsqueeze(-1)  # [B, A, 1]
+    moves = pathable(grid, s.pos[:, :a, None, :] + lay.move_dirs) & alive  # [B, A, 4]
+    reach = (dist <= shoot[:, :a, None]) & s.alive.unsqueeze(1)  # [B, A, U] unit alive, within range
     n_slots = lay.n_actions - 6
-    attack = torch.nn.functional.pad(attack, (0, n_slots - e))
-    heal = torch.nn.functional.pad(heal, (0, n_slots - a))
-    targets = torch.where(st.healer[:, :a, None], heal, attack) & alive[..., None]
-    return torch.cat([~alive[..., None], alive[..., None], moves, targets], -1)
+    targets = reach[:, :, a:]  # [B, A, E] attack slots
+    if n_slots > e:
+        targets = torch.nn.functional.pad(targets, (0, n_slots - e))
+    if facts.ally_healers:  # a medivac's slots address allies that are alive and not medivacs (never itself)
+        heal = torch.nn.functional.pad(reach[:, :, :a] & ~st.healer[:, None, :a], (0, n_slots - a))
+        targets = torch.where(st.healer[:, :a, None], heal, targets)
+    return torch.cat([~alive, alive, moves, targets & alive], -1)
 
 
-def _health(s: SimState, st: UnitTable) -> tuple[torch.Tensor, torch.Tensor]:
+def _health(s: SimState, st: UnitTable, facts: UnitFacts) -> tuple[torch.Tensor, torch.Tensor]:
     hp = s.hp / st.hp
-    sh = torch.where(st.shield > 0, s.shield / st.shield.clamp(min=1e-6), 0.0)
+    sh = torch.where(facts.shielded, s.shield / facts.shield_den, facts.zero)
     return hp, sh
 
 
+def _unit_rows(hp: torch.Tensor, sh: torch.Tensor, bits: torch.Tensor, shield: bool) -> torch.Tensor:
+    """[B, n] health, [B, n] shield, [B, n, T] bits -> [B, n, 1 + shield + T]."""
+    return torch.cat([hp.unsqueeze(-1), sh.unsqueeze(-1), bits] if shield else [hp.unsqueeze(-1), bits], -1)
+
+
 def enemy_gate(s: SimState, lay: Layout, sight_a: torch.Tensor, d_ae: torch.Tensor,
-               gen: torch.Generator) -> torch.Tensor:
+               gen: torch.Generator, near: torch.Tensor | None = None) -> torch.Tensor:
     """[B, A, E] bool: rows SMACv2's obs_enemies/enemy_tags mechanism lets through (spec §1.4.3).
 
     Closed form of get_obs() with prob_obs_enemy = 1: agents are visited in a random order; the
@@ -89,41 +120,52 @@ def enemy_gate(s: SimState, lay: Layout, sight_a: torch.Tensor, d_ae: torch.Tens
     opens it for everyone. For agent a, e is open iff it was tagged earlier or some agent visited
     no later than a has it in sight. "smacv2_bug" reproduces the wipe: a closed e zeroes rows < e,
     so row e survives only if every e' > e is open too. Updates s.tagger (the side effect).
+    near [B, A, E]: alive agent a has e within sight, if the caller has it already.
     """
     b, a = s.tagger.shape[0], lay.n_agents
-    in_sight = (s.alive[:, :a, None] & (d_ae < sight_a[..., None])).float()  # [B, A, E]
+    if near is None:
+        near = s.alive[:, :a, None] & (d_ae < sight_a[..., None])
+    in_sight = near.float()  # [B, A, E]
     order = torch.rand(b, a, generator=gen, device=gen.device).argsort(1)  # order[k] = agent visited k-th
     rank = order.argsort(1)  # visit position of each agent
-    no_later = (rank[:, None, :] <= rank[:, :, None]).float()  # [B, a, a'] a' is visited no later than a
+    no_later = (rank.unsqueeze(1) <= rank.unsqueeze(2)).float()  # [B, a, a'] a' is visited no later than a
     seen = torch.bmm(no_later, in_sight) > 0
     tagged = s.tagger >= 0
-    gate = tagged[:, None, :] | seen
-    # First visitor with e in sight: the smallest visit position among spotters (float min: argmin
-    # over a middle dim is very slow on CPU).
-    first_pos = (rank.float()[:, :, None] + a * (1.0 - in_sight)).amin(1)  # [B, E]; a = nobody
+    gate = tagged.unsqueeze(1) | seen
+    # First visitor with e in sight: the smallest visit position among spotters, a = nobody (float
+    # min: argmin over a middle dim is very slow on CPU).
+    first_pos = torch.where(near, rank.float().unsqueeze(-1), float(a)).amin(1)  # [B, E]
     spotted = first_pos < a
     first = order.gather(1, first_pos.long().clamp(max=a - 1))
     s.tagger = torch.where(~tagged & spotted, first, s.tagger)
-    if lay.gate == "smacv2_bug":
-        closed_after = (~gate).flip(-1).cumsum(-1).flip(-1) - (~gate).long()  # closed rows e' > e
-        return gate & (closed_after == 0)
+    if lay.gate == "smacv2_bug":  # row e survives iff rows e..E-1 are all open
+        return gate.flip(-1).cummin(-1).values.flip(-1)
     return gate
 
 
-def observe(s: SimState, st: UnitTable, lay: Layout, sight: torch.Tensor, shoot: torch.Tensor,
-            grid: torch.Tensor | None, gen: torch.Generator, dx: torch.Tensor, dy: torch.Tensor, dist: torch.Tensor,
+def observe(s: SimState, st: UnitTable, lay: Layout, facts: UnitFacts, sight: torch.Tensor, shoot: torch.Tensor,
+            grid: torch.Tensor | None, gen: torch.Generator, off: torch.Tensor,
             tag_twice: bool = False) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """(obs [B, A, obs], state [B, state], avail [B, A, n]) of the current state.
 
-    dx, dy, dist [B, A, U]: agent_offsets(s.pos). tag_twice: after reset SMACv2 calls get_obs()
-    twice (reset's own call, then the runner's); the first call's tags reach the second.
+    off [B, A, U, 3]: agent_offsets(s.pos) (dist, dx, dy). tag_twice: after reset SMACv2 calls
+    get_obs() twice (reset's own call, then the runner's); the first call's tags reach the second.
     """
     a, e = lay.n_agents, lay.n_enemies
-    avail = avail_actions(s, st, lay, shoot, dist, grid)
-    hp, sh = _health(s, st)
-    bits = lay.type_bits[s.types]  # [B, U, T]
-    sr = sight[:, :a]  # [B, A]
+    dist = off[..., 0]  # [B, A, U]
+    avail = avail_actions(s, st, lay, facts, shoot, dist, grid)
+    hp, sh = _health(s, st, facts)
+    bits = facts.bits  # [B, U, T]
+    sr = sight[:, :a].unsqueeze(-1)  # [B, A, 1]
     alive_a = s.alive[:, :a]
+    near = (dist < sr) & alive_a.unsqueeze(-1)  # [B, A, U] alive agent, unit within its sight
+    in_sight = near & s.alive.unsqueeze(1)  # ... and the unit alive
+    if lay.shield_ally == lay.shield_enemy:
+        feat = _unit_rows(hp, sh, bits, lay.shield_ally)  # [B, U, 1 + shield + T]
+        feat_a, feat_e = feat[:, :a], feat[:, a:]
+    else:
+        feat_a = _unit_rows(hp[:, :a], sh[:, :a], bits[:, :a], lay.shield_ally)
+        feat_e = _unit_rows(hp[:, a:], sh[:, a:], bits[:, a:], lay.shield_enemy)
 
     # Every block is written straight into one preallocated obs tensor (no stack/cat copies).
     b = s.hp.shape[0]
@@ -134,71 +176,54 @@ def observe(s: SimState, st: UnitTable, lay: Layout, sight: torch.Tensor, shoot:
     obs[..., :4] = avail[..., 2:6]  # move bits (all False for a dead agent)
 
     # Enemy rows [B, A, E, fe]: shootable, dist, dx, dy (/ sight), health, [shield], type bits.
-    d_ae = dist[:, :, a:]
-    visible = s.alive[:, None, a:] & (d_ae < sr[..., None]) & alive_a[..., None]
+    visible = in_sight[:, :, a:]
     if lay.gate != "none":
+        near_e = near[:, :, a:]
         if tag_twice:
-            enemy_gate(s, lay, sr, d_ae, gen)
-        visible = visible & enemy_gate(s, lay, sr, d_ae, gen)
+            enemy_gate(s, lay, sr, dist[:, :, a:], gen, near_e)
+        visible = visible & enemy_gate(s, lay, sr, dist[:, :, a:], gen, near_e)
     vis = visible.float()
-    scaled = vis / sr[..., None]
     rows = obs[..., 4:start_a].unflatten(-1, (e, fe))
     n_slots = lay.n_actions - 6
     k = min(e, n_slots)  # a medivac's slot e is the heal bit of ally e; slots past the end read 0
     torch.mul(avail[..., 6:6 + k], vis[..., :k], out=rows[..., :k, 0])
-    rows[..., k:, 0] = 0.0
-    torch.mul(d_ae, scaled, out=rows[..., 1])
-    torch.mul(dx[:, :, a:], scaled, out=rows[..., 2])
-    torch.mul(dy[:, :, a:], scaled, out=rows[..., 3])
-    torch.mul(hp[:, None, a:], vis, out=rows[..., 4])
-    if lay.shield_enemy:
-        torch.mul(sh[:, None, a:], vis, out=rows[..., 5])
-    torch.mul(bits[:, None, a:], vis[..., None], out=rows[..., fe - t:])
+    if k < e:
+        rows[..., k:, 0] = 0.0
+    torch.mul(off[:, :, a:], (vis / sr).unsqueeze(-1), out=rows[..., 1:4])
+    torch.mul(feat_e.unsqueeze(1), vis.unsqueeze(-1), out=rows[..., 4:])
 
     # Ally rows [B, A, A-1, fa] for the other agents in increasing index: visible, dist, dx, dy,
-    # health, [shield], type bits. `others_flat` picks the off-diagonal (agent, other) pairs.
-    def others(x: torch.Tensor) -> torch.Tensor:  # [B, A, A, ...] -> [B, A, A-1, ...]
-        return x.flatten(1, 2).index_select(1, lay.others_flat).view(b, a, a - 1, *x.shape[3:])
-
-    d_aa, dx_aa, dy_aa = others(dist[:, :, :a]), others(dx[:, :, :a]), others(dy[:, :, :a])
-    seen = others((s.alive[:, None, :a] & alive_a[..., None]).expand(-1, -1, a)) & (d_aa < sr[..., None])
+    # health, [shield], type bits. `others_of_u` picks the off-diagonal (agent, other) pairs.
+    seen = in_sight.flatten(1, 2).index_select(1, lay.others_of_u).view(b, a, a - 1)
     seen_f = seen.float()
-    scaled = seen_f / sr[..., None]
     rows = obs[..., start_a:start_a + (a - 1) * fa].unflatten(-1, (a - 1, fa))
     rows[..., 0] = seen_f
-    torch.mul(d_aa, scaled, out=rows[..., 1])
-    torch.mul(dx_aa, scaled, out=rows[..., 2])
-    torch.mul(dy_aa, scaled, out=rows[..., 3])
-    torch.mul(others(hp[:, None, :a].expand(-1, a, -1)), seen_f, out=rows[..., 4])
-    if lay.shield_ally:
-        torch.mul(others(sh[:, None, :a].expand(-1, a, -1)), seen_f, out=rows[..., 5])
-    torch.mul(others(bits[:, None, :a].expand(-1, a, -1, -1)), seen_f[..., None], out=rows[..., fa - t:])
+    off_aa = off.flatten(1, 2).index_select(1, lay.others_of_u).view(b, a, a - 1, 3)
+    torch.mul(off_aa, (seen_f / sr).unsqueeze(-1), out=rows[..., 1:4])
+    others_feat = feat_a.index_select(1, lay.others_j).view(b, a, a - 1, feat_a.shape[-1])
+    torch.mul(others_feat, seen_f.unsqueeze(-1), out=rows[..., 4:])
 
     # Own features: health, [shield], [x / 32, y / 32], type bits; zeros for a dead agent.
-    live = alive_a.float()[..., None]
+    live = alive_a.float().unsqueeze(-1)
     col = start_a + (a - 1) * fa
-    torch.mul(hp[:, :a, None], live, out=obs[..., col:col + 1])
-    col += 1
-    if lay.shield_ally:
-        torch.mul(sh[:, :a, None], live, out=obs[..., col:col + 1])
-        col += 1
     if lay.own_pos:
-        torch.mul(s.pos[:, :a], live / MAX_DISTANCE, out=obs[..., col:col + 2])
-        col += 2
-    torch.mul(bits[:, :a], live, out=obs[..., col:])
-    return obs, state_vector(s, st, lay, hp, sh, bits), avail
+        n = 1 + lay.shield_ally
+        torch.mul(feat_a[..., :n], live, out=obs[..., col:col + n])
+        torch.mul(s.pos[:, :a], live / MAX_DISTANCE, out=obs[..., col + n:col + n + 2])
+        torch.mul(feat_a[..., n:], live, out=obs[..., col + n + 2:])
+    else:
+        torch.mul(feat_a, live, out=obs[..., col:])
+    return obs, state_vector(s, st, lay, feat_a, feat_e), avail
 
 
-def state_vector(s: SimState, st: UnitTable, lay: Layout, hp: torch.Tensor, sh: torch.Tensor,
-                 bits: torch.Tensor) -> torch.Tensor:
+def state_vector(s: SimState, st: UnitTable, lay: Layout, feat_a: torch.Tensor, feat_e: torch.Tensor) -> torch.Tensor:
+    """feat_a [B, A, .], feat_e [B, E, .]: health, [shield], type bits of each unit (`_unit_rows`)."""
     a = lay.n_agents
     centred = (s.pos - MAP_CENTRE) / MAX_DISTANCE  # [B, U, 2]
     # Ally cooldown feature: loops of weapon cooldown / SMACv2's per-type normaliser; medivac energy / 200.
     cd = torch.where(st.healer, s.energy, s.cooldown) / st.cooldown_normaliser
-    ally = [hp[:, :a, None], cd[:, :a, None], centred[:, :a]] + ([sh[:, :a, None]] if lay.shield_ally else [])
-    ally = torch.cat(ally + [bits[:, :a]], -1) * s.alive[:, :a, None]
-    enemy = [hp[:, a:, None], centred[:, a:]] + ([sh[:, a:, None]] if lay.shield_enemy else [])
-    enemy = torch.cat(enemy + [bits[:, a:]], -1) * s.alive[:, a:, None]
-    last = torch.nn.functional.one_hot(s.last_action.clamp(min=0), lay.n_actions).float()
-    last = last * (s.last_action >= 0)[..., None]
+    alive = s.alive.unsqueeze(-1)
+    ally = torch.cat([feat_a[..., :1], cd[:, :a].unsqueeze(-1), centred[:, :a], feat_a[..., 1:]], -1) * alive[:, :a]
+    enemy = torch.cat([feat_e[..., :1], centred[:, a:], feat_e[..., 1:]], -1) * alive[:, a:]
+    last = (s.last_action.unsqueeze(-1) == lay.action_ids).float()  # one-hot; all zero for -1
     return torch.cat([ally.flatten(1), enemy.flatten(1), last.flatten(1)], 1)
