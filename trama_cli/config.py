@@ -70,9 +70,10 @@ class LearnerConfig:
     double_q: bool = True
     """Pick the bootstrap action with the online network, value it with the target network."""
 
-    fuse_companion_gru: bool = True
-    """Unroll a method's companion GRU (TRAMA's pi_zeta) together with the agent's as one wider GRU when torch
-    uses two or more threads (nets/fused_gru.py: the same maths, faster on a 2-core CPU; slower on one)."""
+    gru_kernel: str = "auto"
+    """How the learner unrolls the agent's (and TRAMA's predictor's) GRU over a batch: "auto" = the compiled
+    CPU kernel of nets/gru_kernel.cpp where it builds (g++ and ninja; about 20% faster updates here), else
+    torch's; "cpp" = the kernel or an error; "aten" = torch's nn.GRU. The same maths up to float rounding."""
 
     timeout_is_terminal: bool = True
     """True: an episode that hits the time limit is terminal, no bootstrap (the authors' code and every
@@ -216,6 +217,8 @@ def validate(cfg: Config) -> None:
             f"learner.batch_size_episodes ({cfg.learner.batch_size_episodes}) exceeds buffer.capacity_episodes "
             f"({cfg.buffer.capacity_episodes}); lower the batch or raise the capacity"
         )
+    if cfg.learner.gru_kernel not in ("auto", "cpp", "aten"):  # nets/gru_sequence.KERNELS
+        raise UserError(f"learner.gru_kernel must be auto, cpp or aten (got {cfg.learner.gru_kernel!r})")
     if cfg.buffer.obs_dtype not in ("float16", "float32"):
         raise UserError(f"buffer.obs_dtype must be float16 or float32 (got {cfg.buffer.obs_dtype!r})")
     if cfg.explore.epsilon_anneal_steps is not None and cfg.explore.epsilon_anneal_steps < 1:

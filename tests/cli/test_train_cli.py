@@ -76,6 +76,8 @@ def bad_inputs(trained: Path, runs: Path) -> list[tuple[list[str], str]]:
         (["train", "surcomb5", "--runs-dir", str(runs)], "unknown task 'surcomb5'"),
         (["train", "surcomb4", "--set", "learner.nope=1", "--runs-dir", str(runs)], "unknown config key"),
         (["train", "surcomb4", "--set", "learner.lr=fast", "--runs-dir", str(runs)], "learner.lr expects float"),
+        (["train", "surcomb4", "--set", "learner.gru_kernel=fast", "--runs-dir", str(runs)],
+         "learner.gru_kernel must be auto, cpp or aten"),
         (["train", "--resume", str(runs / "missing")], "is not a run folder"),
         (["evaluate", str(runs / "missing")], "is not a run folder"),
         (["train", "surcomb4", "--method", "qplex", "--seed", "3", "--runs-dir", str(trained.parents[2])], "already exists"),

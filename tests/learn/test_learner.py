@@ -171,3 +171,21 @@ def test_state_dict_round_trips_to_equal_values():
         torch.testing.assert_close(a, b, msg=k)
     m1, m2 = learner.update(make_batch(1), episode=2), other.update(make_batch(1), episode=2)
     assert m1["td_loss"] == pytest.approx(m2["td_loss"], rel=1e-6)
+
+
+@pytest.mark.parametrize("method", ["qmix", "qplex"])
+def test_compiled_gru_kernel_gives_the_same_update_as_torch_gru(method):
+    from trama_cli.nets.gru_sequence import kernel_available
+
+    if not kernel_available():
+        pytest.skip("the compiled GRU kernel does not build here")
+    learner = make_learner(method)
+    batch = make_batch()
+    runs = {}
+    for kernel in ("aten", "cpp"):
+        other = copy.deepcopy(learner)
+        other.cfg = replace(other.cfg, gru_kernel=kernel)
+        runs[kernel] = loss_and_grads(other, batch)
+    assert runs["cpp"][0] == pytest.approx(runs["aten"][0], rel=1e-5)
+    for p_cpp, p_aten in zip(runs["cpp"][1], runs["aten"][1], strict=True):
+        torch.testing.assert_close(p_cpp, p_aten, rtol=1e-4, atol=1e-5)

@@ -295,32 +295,3 @@ def test_adaptive_n_cl_moves_within_bounds_during_training(tmp_path, make_config
     n_cl = [float(r["value"]) for r in read_metrics(run.metrics_path) if r["key"] == schema.CLUSTER_N_CL]
     assert len(set(n_cl)) > 1 and all(2 <= k <= 5 for k in n_cl)  # it moved, one step at a time
     assert all(abs(a - b) <= 1 for a, b in zip(n_cl, n_cl[1:], strict=False))
-
-
-def test_fused_predictor_unroll_gives_the_same_update(make_config, make_cue_factory):
-    """With two threads the learner unrolls pi_zeta with the agent's GRU as one wider GRU; the losses and the
-    updated networks equal those of the separate unrolls (up to float rounding)."""
-    results = []
-    for fuse in (True, False):
-        c = _filled_buffer(build(_cfg(make_config, [f"learner.fuse_companion_gru={str(fuse).lower()}"]),
-                                 make_cue_factory()), rounds=6)
-        c.method.cluster(c.buffer)  # labels exist: pi_zeta is unrolled in the update
-        torch.set_num_threads(2)  # the fixture restores one thread afterwards
-        assert c.learner._fuse() == fuse
-        calls: list[int] = []
-
-        def counted(*args, _calls=calls, _original=c.method.predictor.forward, **kwargs):
-            _calls.append(1)
-            return _original(*args, **kwargs)
-
-        c.method.predictor.forward = counted
-        _, metrics, rows = _update(c, 1)
-        torch.set_num_threads(1)
-        assert bool(calls) != fuse  # the fused path never runs the predictor's own unroll
-        params = [p.detach().clone() for m in (c.agent, c.method.predictor, c.method.class_repr) for p in m.parameters()]
-        results.append((metrics["loss"], rows[schema.PREDICTOR_LOSS], params))
-    (loss_f, ce_f, params_f), (loss_s, ce_s, params_s) = results
-    assert ce_f > 0
-    assert loss_f == pytest.approx(loss_s, rel=1e-5) and ce_f == pytest.approx(ce_s, rel=1e-5)
-    for a, b in zip(params_f, params_s, strict=True):
-        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6)

@@ -17,7 +17,6 @@ from trama_cli.config import LearnerConfig
 from trama_cli.learn.episodes import Episodes
 from trama_cli.learn.methods import Method
 from trama_cli.nets.agent import RNNAgent, build_agent_inputs
-from trama_cli.nets.fused_gru import fused_unroll
 from trama_cli.nets.mixers import Mixer
 
 
@@ -85,19 +84,9 @@ class QLearner:
 
         a = batch.actions.shape[2]
         h0 = self.agent.initial_state(b * a).view(b, a, self.agent.hidden_dim)
-        companion = self.method.companion(batch) if self._fuse() else None
-        companion_out = None
-        if companion is None:
-            q, _ = self.agent.unroll(inputs, h0)  # [B, T+1, A, n]
-        else:
-            (out, _), (side, _) = fused_unroll(
-                [self.agent.rnn, companion.gru],
-                [self.agent.features(inputs), companion.features(base)],
-                [h0.reshape(b * a, -1), h0.new_zeros(b * a, companion.gru.hidden_size)],
-            )
-            q, companion_out = self.agent.head(out, b, a), companion.head(side, b, a)
+        q, _ = self.agent.unroll(inputs, h0, self.cfg.gru_kernel)  # [B, T+1, A, n]
         with torch.no_grad():
-            q_target, _ = self.target_agent.unroll(target_inputs, h0)
+            q_target, _ = self.target_agent.unroll(target_inputs, h0, self.cfg.gru_kernel)
 
         mask = batch.filled  # [B, T]
         # Padded slots have no available action; let them "have" no-op so no -1e7 values leak into sums.
@@ -125,7 +114,7 @@ class QLearner:
             targets = td_targets(batch.reward, batch.terminated, q_tot_next.view(b, t), self.cfg.gamma)
         td_loss, td_abs = masked_td_loss(q_tot.view(b, t), targets, mask)
         loss = td_loss + aux
-        extra_loss, extra_metrics = self.method.extra_loss(batch, base, mask, companion_out)
+        extra_loss, extra_metrics = self.method.extra_loss(batch, base, mask)
         if extra_loss is not None:
             loss = loss + extra_loss
 
@@ -149,9 +138,6 @@ class QLearner:
         }
         metrics.update(extra_metrics)
         return metrics
-
-    def _fuse(self) -> bool:
-        return self.cfg.fuse_companion_gru and torch.get_num_threads() >= 2
 
     def _with_extra(self, batch: Episodes, base: torch.Tensor, target: bool) -> torch.Tensor:
         extra = self.method.learn_extra(batch, base, target=target)

@@ -11,8 +11,6 @@ Hook points (where they are called):
 - `learn_extra`: learner, the same `extra` over a whole batch [B, T+1, A, E] (online and target nets).
 - `rl_modules`: extra networks trained by the RL optimiser (and clipped with it).
 - `extra_loss`: learner, added to the TD loss (TRAMA: 0.1 x predictor cross-entropy).
-- `companion`: learner, a recurrent net over the base inputs that `extra_loss` needs (TRAMA: pi_zeta), which
-  the learner may unroll together with the agent's GRU (nets/fused_gru.py) and hand to `extra_loss`.
 - `buffer_fields`: extra per-episode / per-step buffer fields (label -1 = none, code sequences ...).
 - `on_episodes_stored`, `before_update`, `after_update`: loop, after a round is stored (clustering), before
   and after each learner update (own optimisers, e.g. the VQ-VAE).
@@ -59,17 +57,6 @@ class EnvSpec:
         )
 
 
-@dataclass(frozen=True)
-class Companion:
-    """A method's recurrent net over the agents' base inputs, in the three parts the learner needs to unroll
-    its GRU together with the agent's: features (base [B, T, A, F] -> [B*A, T, H]), the one-layer
-    batch-first GRU, and head (outputs [B*A, T, H], B, A -> [B, T, A, K])."""
-
-    features: Callable[[torch.Tensor], torch.Tensor]
-    gru: nn.GRU
-    head: Callable[[torch.Tensor, int, int], torch.Tensor]
-
-
 @dataclass
 class RolloutContext:
     """What the runner tells `rollout_step`: the step index and which envs are still running."""
@@ -104,15 +91,10 @@ class Method:
         """inputs [B, T+1, A, F] (base agent inputs) -> extra [B, T+1, A, E] or None."""
         return None
 
-    def companion(self, batch: Episodes) -> Companion | None:
-        """The recurrent net `extra_loss` will unroll over this batch's base inputs, or None (none needed)."""
-        return None
-
     def extra_loss(
-        self, batch: Episodes, inputs: torch.Tensor, mask: torch.Tensor, companion_out: torch.Tensor | None = None
+        self, batch: Episodes, inputs: torch.Tensor, mask: torch.Tensor
     ) -> tuple[torch.Tensor | None, dict[str, float]]:
-        """Loss added to the TD loss (same optimiser); mask [B, T] marks real transitions. companion_out
-        [B, T+1, A, K]: the `companion`'s outputs over the batch when the learner unrolled it already."""
+        """Loss added to the TD loss (same optimiser); mask [B, T] marks real transitions."""
         return None, {}
 
     # --- rollouts ------------------------------------------------------------------------------------------

@@ -27,7 +27,7 @@ from trama_cli import schema
 from trama_cli.config import Config
 from trama_cli.errors import UserError
 from trama_cli.learn.episodes import BufferField, Episodes
-from trama_cli.learn.methods import QMIX, QPLEX, Companion, EnvSpec, Method, RolloutContext
+from trama_cli.learn.methods import QMIX, QPLEX, EnvSpec, Method, RolloutContext
 from trama_cli.nets.agent import agent_input_dim
 from trama_cli.nets.trajectory_class import (
     ClassPredictor,
@@ -122,23 +122,15 @@ class TramaMethod(Method):
                 return self.target_class_repr(classes)
         return self.class_repr(classes)  # [B, T+1, A, E]; TD gradients reach f_g unless frozen
 
-    def companion(self, batch: Episodes) -> Companion | None:
-        if not bool((batch.fields[LABEL_FIELD] >= 0).any()):
-            return None  # no label yet: extra_loss skips pi_zeta's unroll
-        p = self.predictor
-        return Companion(features=p.features, gru=p.gru, head=p.head)
-
     def extra_loss(
-        self, batch: Episodes, inputs: torch.Tensor, mask: torch.Tensor, companion_out: torch.Tensor | None = None
+        self, batch: Episodes, inputs: torch.Tensor, mask: torch.Tensor
     ) -> tuple[torch.Tensor | None, dict[str, float]]:
         labels = batch.fields[LABEL_FIELD].long()
         if not bool((labels >= 0).any()):
             # No label yet (before the first clustering): the CE is zero, so skip pi_zeta's unroll.
             self._last_predictor_loss = 0.0
             return None, {}
-        # [B, T, A, K]: one prediction per transition (the unroll is causal, so the extra last slot of a
-        # companion unroll over T+1 observations changes nothing before it).
-        logits = companion_out[:, :-1] if companion_out is not None else self.predictor(inputs[:, :-1])[0]
+        logits, _ = self.predictor(inputs[:, :-1], kernel=self.cfg.learner.gru_kernel)  # [B, T, A, K]: one prediction per transition
         logits = mask_inactive_classes(logits, self.n_cl)
         ce = predictor_loss(logits, labels, mask, reduction=self.tc.predictor_loss_reduction)
         self._last_predictor_loss = float(ce.detach())

@@ -3,7 +3,7 @@
 Input per agent and step = [obs, last-action one-hot, agent-id one-hot, extra] -> 64 -> ReLU -> GRU(64)
 -> n_actions. `extra` is a method's per-agent vector (TRAMA's 32-d class representation g; empty for
 the baselines). The recurrence never depends on Q-values, so a whole batch of sequences is unrolled by
-one `nn.GRU` call (a rollout step by ATen's fused `gru_cell`); the hidden state is always passed in and
+one GRU call (nets/gru_sequence.py; a rollout step by ATen's fused `gru_cell`); the hidden state is always passed in and
 returned, nothing is cached on the module.
 """
 
@@ -12,6 +12,8 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 from torch import nn
+
+from trama_cli.nets.gru_sequence import gru_unroll
 
 
 def agent_input_dim(obs_dim: int, n_actions: int, n_agents: int, extra_dim: int = 0) -> int:
@@ -52,22 +54,17 @@ class RNNAgent(nn.Module):
     def initial_state(self, n: int, device: torch.device | str = "cpu") -> torch.Tensor:
         return torch.zeros(n, self.hidden_dim, device=device)
 
-    def unroll(self, inputs: torch.Tensor, h0: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """inputs [B, T, A, F], h0 [B, A, H] -> (q [B, T, A, n_actions], h_T [B, A, H])."""
-        b, t, a, _ = inputs.shape
-        out, h_t = self.rnn(self.features(inputs), h0.reshape(1, b * a, self.hidden_dim))
-        return self.head(out, b, a), h_t.reshape(b, a, self.hidden_dim)
-
-    def features(self, inputs: torch.Tensor) -> torch.Tensor:
-        """inputs [B, T, A, F] -> the GRU's input sequences [B*A, T, H] (fc1 first: H < F features to move)."""
+    def unroll(self, inputs: torch.Tensor, h0: torch.Tensor, kernel: str = "auto") -> tuple[torch.Tensor, torch.Tensor]:
+        """inputs [B, T, A, F], h0 [B, A, H] -> (q [B, T, A, n_actions], h_T [B, A, H]); `kernel`: see
+        nets/gru_sequence.py."""
         if inputs.shape[-1] != self.input_dim:
             raise ValueError(f"agent input has {inputs.shape[-1]} features, expected {self.input_dim}")
         b, t, a, _ = inputs.shape
-        return F.relu(self.fc1(inputs)).permute(0, 2, 1, 3).reshape(b * a, t, self.hidden_dim)
-
-    def head(self, out: torch.Tensor, b: int, a: int) -> torch.Tensor:
-        """GRU outputs [B*A, T, H] -> q [B, T, A, n_actions]."""
-        return self.fc2(out).reshape(b, a, out.shape[1], self.n_actions).permute(0, 2, 1, 3)
+        # fc1 first (64 < F features to move), then [B, T, A, H] -> [B*A, T, H]: one GRU call for all sequences.
+        x = F.relu(self.fc1(inputs)).permute(0, 2, 1, 3).reshape(b * a, t, self.hidden_dim)
+        out, h_t = gru_unroll(self.rnn, x, h0.reshape(b * a, self.hidden_dim), kernel)
+        q = self.fc2(out).reshape(b, a, t, self.n_actions).permute(0, 2, 1, 3)
+        return q, h_t.reshape(b, a, self.hidden_dim)
 
     def step(self, inputs: torch.Tensor, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """One step: inputs [B, A, F], h [B, A, H] -> (q [B, A, n_actions], h' [B, A, H])."""

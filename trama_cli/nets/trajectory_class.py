@@ -12,6 +12,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from trama_cli.nets.agent import gru_step
+from trama_cli.nets.gru_sequence import gru_unroll
 
 
 class ClassPredictor(nn.Module):
@@ -36,23 +37,18 @@ class ClassPredictor(nn.Module):
         if h is not None and h.shape != (B, A, self.hidden_dim):
             raise ValueError(f"hidden state must be [{B}, {A}, {self.hidden_dim}] (got {tuple(h.shape)})")
 
-    def forward(self, x: torch.Tensor, h0: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    def forward(
+        self, x: torch.Tensor, h0: torch.Tensor | None = None, kernel: str = "auto"
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """Unroll over a whole batch in one GRU call: x [B, T, A, F], h0 [B, A, H] (None = zeros)
-        -> logits [B, T, A, K], h_T [B, A, H]."""
+        -> logits [B, T, A, K], h_T [B, A, H]. `kernel`: see nets/gru_sequence.py."""
         self._check(x, h0, 4)
         B, T, A, _ = x.shape
-        h = None if h0 is None else h0.reshape(1, B * A, self.hidden_dim)
-        out, h_T = self.gru(self.features(x), h)  # [B*A, T, H], [1, B*A, H]
-        return self.head(out, B, A), h_T.reshape(B, A, self.hidden_dim)
-
-    def features(self, x: torch.Tensor) -> torch.Tensor:
-        """x [B, T, A, F] -> the GRU's input sequences [B*A, T, H]."""
-        B, T, A, _ = x.shape
-        return F.relu(self.fc_in(x)).permute(0, 2, 1, 3).reshape(B * A, T, self.hidden_dim)
-
-    def head(self, out: torch.Tensor, B: int, A: int) -> torch.Tensor:
-        """GRU outputs [B*A, T, H] -> logits [B, T, A, K]."""
-        return self.fc_out(out).reshape(B, A, out.shape[1], self.n_cl).permute(0, 2, 1, 3)
+        seq = F.relu(self.fc_in(x)).permute(0, 2, 1, 3).reshape(B * A, T, self.hidden_dim)  # [B*A, T, H]
+        h = seq.new_zeros(B * A, self.hidden_dim) if h0 is None else h0.reshape(B * A, self.hidden_dim)
+        out, h_T = gru_unroll(self.gru, seq, h, kernel)  # [B*A, T, H], [B*A, H]
+        logits = self.fc_out(out).reshape(B, A, T, self.n_cl).permute(0, 2, 1, 3)  # [B, T, A, K]
+        return logits, h_T.reshape(B, A, self.hidden_dim)
 
     def step(self, x: torch.Tensor, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """One rollout step: x [B, A, F], h [B, A, H] -> logits [B, A, K], next h [B, A, H]."""

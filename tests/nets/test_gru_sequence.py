@@ -1,0 +1,94 @@
+"""The compiled GRU kernel against torch's nn.GRU, and the fallback rules of gru_unroll."""
+
+from __future__ import annotations
+
+import logging
+
+import pytest
+import torch
+from torch import nn
+
+from trama_cli.errors import UserError
+from trama_cli.nets import gru_sequence
+from trama_cli.nets.gru_sequence import gru_unroll, kernel_available
+
+needs_kernel = pytest.mark.skipif(not kernel_available(), reason="the compiled GRU kernel does not build here")
+
+
+def _loss_and_grads(rnn: nn.GRU, x: torch.Tensor, h0: torch.Tensor, kernel: str):
+    out, h_t = gru_unroll(rnn, x, h0, kernel)
+    # Weights on every output and on the final state, so that every gradient path is exercised.
+    w_out = torch.linspace(-1.0, 1.0, out.shape[-1])
+    loss = (out * w_out).sum() + (h_t**2).sum()
+    return out, h_t, torch.autograd.grad(loss, [x, h0, *rnn.parameters()])
+
+
+@needs_kernel
+@pytest.mark.parametrize(("n", "t", "i", "h"), [(7, 1, 3, 4), (33, 9, 5, 16), (160, 40, 64, 64)])
+def test_kernel_matches_torch_gru_outputs_and_gradients(n, t, i, h):
+    torch.manual_seed(0)
+    rnn = nn.GRU(i, h, batch_first=True)
+    x = torch.randn(n, t, i, requires_grad=True)
+    h0 = torch.randn(n, h, requires_grad=True)
+    out_a, ht_a, grads_a = _loss_and_grads(rnn, x, h0, "aten")
+    out_c, ht_c, grads_c = _loss_and_grads(rnn, x, h0, "cpp")
+    torch.testing.assert_close(out_c, out_a, rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(ht_c, ht_a, rtol=1e-5, atol=1e-5)
+    for name, g_c, g_a in zip(["x", "h0", "w_ih", "w_hh", "b_ih", "b_hh"], grads_c, grads_a, strict=True):
+        scale = g_a.abs().max().clamp(min=1.0)
+        assert float((g_c - g_a).abs().max() / scale) < 1e-5, name
+
+
+@needs_kernel
+def test_kernel_without_grad_matches_and_final_state_is_last_output():
+    torch.manual_seed(1)
+    rnn = nn.GRU(6, 8, batch_first=True)
+    x, h0 = torch.randn(5, 12, 6), torch.randn(5, 8)
+    with torch.no_grad():
+        out_c, ht_c = gru_unroll(rnn, x, h0, "cpp")
+        out_a, ht_a = gru_unroll(rnn, x, h0, "aten")
+    torch.testing.assert_close(out_c, out_a, rtol=1e-5, atol=1e-5)
+    assert torch.equal(ht_c, out_c[:, -1])
+    assert not out_c.requires_grad
+
+
+@needs_kernel
+def test_kernel_is_deterministic():
+    torch.manual_seed(2)
+    rnn = nn.GRU(4, 8, batch_first=True)
+    x, h0 = torch.randn(9, 6, 4, requires_grad=True), torch.randn(9, 8, requires_grad=True)
+    first = _loss_and_grads(rnn, x, h0, "cpp")
+    second = _loss_and_grads(rnn, x, h0, "cpp")
+    assert torch.equal(first[0], second[0])
+    assert all(torch.equal(a, b) for a, b in zip(first[2], second[2], strict=True))
+
+
+def test_auto_falls_back_to_torch_when_the_kernel_cannot_be_built(monkeypatch, caplog):
+    monkeypatch.setattr(gru_sequence, "_state", {})
+
+    def broken_load(**_kwargs):
+        raise RuntimeError("no compiler here")
+
+    monkeypatch.setattr("torch.utils.cpp_extension.load", broken_load)
+    torch.manual_seed(3)
+    rnn = nn.GRU(4, 8, batch_first=True)
+    x, h0 = torch.randn(3, 5, 4), torch.randn(3, 8)
+    with caplog.at_level(logging.WARNING):
+        out, h_t = gru_unroll(rnn, x, h0, "auto")
+    ref, ref_t = rnn(x, h0[None])
+    assert torch.equal(out, ref) and torch.equal(h_t, ref_t[0])
+    assert "no compiler here" in caplog.text
+    with pytest.raises(UserError, match="could not be built.*learner.gru_kernel=aten"):
+        gru_unroll(rnn, x, h0, "cpp")
+
+
+def test_kernel_choice_is_checked():
+    rnn = nn.GRU(4, 8, batch_first=True)
+    x, h0 = torch.randn(3, 5, 4), torch.randn(3, 8)
+    with pytest.raises(UserError, match="unknown GRU kernel 'fast'"):
+        gru_unroll(rnn, x, h0, "fast")
+    with pytest.raises(UserError, match="float32 on the CPU only"):
+        gru_unroll(rnn.double(), x.double(), h0.double(), "cpp")
+    # auto quietly uses torch's GRU where the kernel does not apply
+    out, _ = gru_unroll(rnn, x.double(), h0.double(), "auto")
+    assert out.dtype == torch.float64

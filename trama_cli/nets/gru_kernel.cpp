@@ -1,0 +1,147 @@
+// A one-layer GRU over a whole sequence, forward and backward, for the learner's CPU unrolls.
+//
+// Why: ATen's CPU GRU runs each step as a dozen small ops, and autograd records each of them, so at the
+// learner's sizes (N = B*A = 160 rows, H = 64, T ~ 100) dispatch and autograd bookkeeping, not arithmetic,
+// set the cost. Here a forward step is one addmm plus one fused elementwise pass, a backward step one fused
+// pass plus one addmm; the weight gradient is a single matmul over all steps at the end.
+//
+// PyTorch's gate convention (r, z, n; the reset gate applied to the hidden projection, bias included):
+//   r = sigmoid(gi_r + gh_r), z = sigmoid(gi_z + gh_z), n = tanh(gi_n + r * gh_n), h' = (1 - z) n + z h
+// with gi = x W_ih^T + b_ih precomputed by the caller for all steps and gh = h W_hh^T + b_hh.
+
+#include <ATen/ATen.h>
+#include <ATen/Parallel.h>
+#include <torch/library.h>
+
+#include <cmath>
+#include <vector>
+
+namespace {
+
+inline float sigmoid(float v) { return 1.0f / (1.0f + std::exp(-v)); }
+
+// One row of one step: gate pre-activations a (input part, 3H) and b (hidden part, 3H), state h -> out.
+// Restrict-qualified and branch-free so that the compiler vectorises it, exp and tanh included (libmvec).
+template <bool SAVE>
+inline void forward_row(const float* __restrict__ a, const float* __restrict__ b, const float* __restrict__ h,
+                        float* __restrict__ out, float* __restrict__ s, int64_t H) {
+  for (int64_t j = 0; j < H; ++j) {
+    const float r = sigmoid(a[j] + b[j]);
+    const float z = sigmoid(a[H + j] + b[H + j]);
+    const float hn = b[2 * H + j];
+    const float n = std::tanh(a[2 * H + j] + r * hn);
+    out[j] = (1.0f - z) * n + z * h[j];
+    if (SAVE) {
+      s[j] = r;
+      s[H + j] = z;
+      s[2 * H + j] = n;
+      s[3 * H + j] = hn;
+    }
+  }
+}
+
+// The same row backwards: saved (r, z, n, gh_n), the step's input state h, the gradient w.r.t. its output
+// (dh from later steps + go from the loss) -> gate gradients (input part da, hidden part db) and the direct
+// part of the gradient w.r.t. h.
+inline void backward_row(const float* __restrict__ s, const float* __restrict__ h, const float* __restrict__ go,
+                         const float* __restrict__ dh, float* __restrict__ da, float* __restrict__ db,
+                         float* __restrict__ direct, int64_t H) {
+  for (int64_t j = 0; j < H; ++j) {
+    const float g = dh[j] + go[j];
+    const float r = s[j], z = s[H + j], n = s[2 * H + j], hn = s[3 * H + j];
+    const float dn = g * (1.0f - z) * (1.0f - n * n);
+    const float dz = g * (h[j] - n) * z * (1.0f - z);
+    const float dr = dn * hn * r * (1.0f - r);
+    da[j] = dr;
+    da[H + j] = dz;
+    da[2 * H + j] = dn;
+    db[j] = dr;
+    db[H + j] = dz;
+    db[2 * H + j] = dn * r;
+    direct[j] = g * z;
+  }
+}
+
+// Time-major throughout, so that each step's rows are contiguous (batch-first rows T steps apart cost a
+// cache and TLB miss each). gi [T, N, 3H], h0 [N, H], w_hh [3H, H], b_hh [3H] -> (hs [T + 1, N, H] with
+// hs[0] = h0, saved [T, N, 4H] = (r, z, n, gh_n) per step, empty unless `save`).
+std::vector<at::Tensor> gru_forward(const at::Tensor& gi_in, const at::Tensor& h0, const at::Tensor& w_hh,
+                                    const at::Tensor& b_hh, bool save) {
+  TORCH_CHECK(gi_in.dim() == 3 && h0.dim() == 2, "gru_forward: gi [T, N, 3H], h0 [N, H]");
+  TORCH_CHECK(gi_in.scalar_type() == at::kFloat && h0.scalar_type() == at::kFloat, "gru_forward: float32 only");
+  const at::Tensor gi = gi_in.contiguous();
+  const int64_t T = gi.size(0), N = gi.size(1), H = h0.size(1);
+  TORCH_CHECK(gi.size(2) == 3 * H && h0.size(0) == N, "gru_forward: shape mismatch");
+  at::Tensor hs = at::empty({T + 1, N, H}, gi.options());
+  hs[0].copy_(h0);
+  at::Tensor saved = save ? at::empty({T, N, 4 * H}, gi.options()) : at::empty({0}, gi.options());
+  at::Tensor gh = at::empty({N, 3 * H}, gi.options());
+  const at::Tensor w_t = w_hh.t();
+  float* hs_p = hs.data_ptr<float>();
+  const float* gi_p = gi.data_ptr<float>();
+  float* sv_p = save ? saved.data_ptr<float>() : nullptr;
+  for (int64_t t = 0; t < T; ++t) {
+    at::addmm_out(gh, b_hh, hs[t], w_t);
+    const float* gh_p = gh.data_ptr<float>();
+    at::parallel_for(0, N, 16, [&](int64_t begin, int64_t end) {
+      for (int64_t i = begin; i < end; ++i) {
+        const float* h = hs_p + (t * N + i) * H;
+        float* out = hs_p + ((t + 1) * N + i) * H;
+        const float* a = gi_p + (t * N + i) * 3 * H;
+        if (sv_p) {
+          forward_row<true>(a, gh_p + i * 3 * H, h, out, sv_p + (t * N + i) * 4 * H, H);
+        } else {
+          forward_row<false>(a, gh_p + i * 3 * H, h, out, nullptr, H);
+        }
+      }
+    });
+  }
+  return {hs, saved};
+}
+
+// Gradients of the forward above. d_hs [T + 1, N, H]: loss gradient w.r.t. hs. Returns
+// (d_gi [T, N, 3H], d_h0 [N, H], d_w_hh [3H, H], d_b_hh [3H]).
+std::vector<at::Tensor> gru_backward(const at::Tensor& d_hs_in, const at::Tensor& hs, const at::Tensor& saved,
+                                     const at::Tensor& w_hh) {
+  const at::Tensor d_hs = d_hs_in.contiguous();
+  const int64_t T = d_hs.size(0) - 1, N = d_hs.size(1), H = d_hs.size(2);
+  at::Tensor d_gi = at::empty({T, N, 3 * H}, d_hs.options());
+  at::Tensor d_gh = at::empty({T, N, 3 * H}, d_hs.options());
+  // dh: gradient w.r.t. hs[t + 1] arriving from later steps (none after the last).
+  at::Tensor dh = at::zeros({N, H}, d_hs.options());
+  at::Tensor direct = at::empty({N, H}, d_hs.options());
+  const float* g_out = d_hs.data_ptr<float>();
+  const float* sv = saved.data_ptr<float>();
+  const float* hs_p = hs.data_ptr<float>();
+  float* dgi_p = d_gi.data_ptr<float>();
+  float* dgh_p = d_gh.data_ptr<float>();
+  for (int64_t t = T - 1; t >= 0; --t) {
+    const float* dh_p = dh.data_ptr<float>();
+    float* direct_p = direct.data_ptr<float>();
+    at::parallel_for(0, N, 16, [&](int64_t begin, int64_t end) {
+      for (int64_t i = begin; i < end; ++i) {
+        backward_row(sv + (t * N + i) * 4 * H, hs_p + (t * N + i) * H, g_out + ((t + 1) * N + i) * H, dh_p + i * H,
+                     dgi_p + (t * N + i) * 3 * H, dgh_p + (t * N + i) * 3 * H, direct_p + i * H, H);
+      }
+    });
+    // Gradient w.r.t. hs[t]: the direct path plus the path through the hidden projection.
+    at::addmm_out(dh, direct, d_gh[t], w_hh);
+  }
+  dh.add_(d_hs[0]);
+  const at::Tensor flat_gh = d_gh.view({T * N, 3 * H});
+  at::Tensor d_w_hh = at::mm(flat_gh.t(), hs.narrow(0, 0, T).view({T * N, H}));
+  at::Tensor d_b_hh = flat_gh.sum(0);
+  return {d_gi, dh, d_w_hh, d_b_hh};
+}
+
+}  // namespace
+
+TORCH_LIBRARY(trama_gru, m) {
+  m.def("forward(Tensor gi, Tensor h0, Tensor w_hh, Tensor b_hh, bool save) -> Tensor[]");
+  m.def("backward(Tensor d_hs, Tensor hs, Tensor saved, Tensor w_hh) -> Tensor[]");
+}
+
+TORCH_LIBRARY_IMPL(trama_gru, CPU, m) {
+  m.impl("forward", &gru_forward);
+  m.impl("backward", &gru_backward);
+}

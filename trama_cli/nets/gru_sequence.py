@@ -1,0 +1,118 @@
+"""Unrolling a one-layer `nn.GRU` over whole sequences, by a compiled CPU kernel when one is available.
+
+Why: the learner unrolls GRUs over [B*A, T] = [160, ~100] rows every update, and on a 2-core CPU with
+little memory bandwidth ATen's GRU pays, per step, a dozen ops that each stream their operands through
+memory, plus as many autograd nodes. `gru_kernel.cpp` does a forward step as one addmm plus one fused,
+vectorised pass, a backward step likewise (measured at [160, 101, 64]: forward+backward 46 vs 61 ms,
+one thread; a whole QMIX update about 20% faster). It is built on first use with torch's JIT extension
+loader (g++ and ninja, ~15 s once; cached under TORCH_EXTENSIONS_DIR, ~/.cache/torch_extensions by
+default). Where it cannot be built, or the tensors are not float32 on the CPU, `nn.GRU` runs instead:
+the same maths, equal up to float rounding.
+
+`kernel`: "auto" (the compiled kernel if it builds, else ATen), "cpp" (the compiled kernel or an
+error), "aten" (always `nn.GRU`).
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import sys
+import sysconfig
+from pathlib import Path
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from trama_cli.errors import UserError
+
+KERNELS = ("auto", "cpp", "aten")
+_SOURCE = Path(__file__).with_name("gru_kernel.cpp")
+_state: dict[str, object] = {}  # "ok": bool once a build was tried; "error": why it failed
+log = logging.getLogger(__name__)
+
+
+def _build() -> bool:
+    """Compile and load the kernel once per process; False (and the reason in _state) when it cannot."""
+    if "ok" in _state:
+        return bool(_state["ok"])
+    try:
+        from torch.utils import cpp_extension
+
+        # ninja from this environment's scripts dir is found even when the venv is not activated.
+        scripts = sysconfig.get_path("scripts")
+        if scripts and scripts not in os.environ.get("PATH", "").split(os.pathsep):
+            os.environ["PATH"] = scripts + os.pathsep + os.environ.get("PATH", "")
+        # -ffast-math lets gcc vectorise exp/tanh through glibc's libmvec; AVX2 only where torch found it.
+        simd = ["-mavx2", "-mfma"] if torch.backends.cpu.get_cpu_capability() in ("AVX2", "AVX512") else []
+        cpp_extension.load(
+            name="trama_gru_kernel",
+            sources=[str(_SOURCE)],
+            extra_cflags=["-O3", "-ffast-math", *simd],
+            extra_ldflags=["-lmvec", "-lm"],
+            is_python_module=False,
+            verbose=False,
+        )
+        _state["ok"] = True
+    except Exception as exc:  # a missing compiler or ninja: fall back to ATen, say why once
+        _state["ok"] = False
+        _state["error"] = f"{type(exc).__name__}: {str(exc).strip().splitlines()[-1] if str(exc).strip() else ''}"
+        log.warning("the compiled GRU kernel is unavailable (%s); using torch's GRU", _state["error"])
+    return bool(_state["ok"])
+
+
+def kernel_available() -> bool:
+    return _build()
+
+
+class _GRUSequence(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, gi, h0, w_hh, b_hh):  # noqa: ANN001, ANN205
+        hs, saved = torch.ops.trama_gru.forward(gi, h0, w_hh, b_hh, True)
+        ctx.save_for_backward(hs, saved, w_hh)
+        return hs
+
+    @staticmethod
+    def backward(ctx, d_hs):  # noqa: ANN001, ANN205
+        hs, saved, w_hh = ctx.saved_tensors
+        d_gi, d_h0, d_w_hh, d_b_hh = torch.ops.trama_gru.backward(d_hs, hs, saved, w_hh)
+        return d_gi, d_h0, d_w_hh, d_b_hh
+
+
+def _use_kernel(rnn: nn.GRU, x: torch.Tensor, kernel: str) -> bool:
+    if kernel not in KERNELS:
+        raise UserError(f"unknown GRU kernel {kernel!r}; choose one of: {', '.join(KERNELS)}")
+    if kernel == "aten":
+        return False
+    eligible = x.device.type == "cpu" and x.dtype == torch.float32 and rnn.weight_hh_l0.dtype == torch.float32
+    if kernel == "cpp":
+        if not eligible:
+            raise UserError("the compiled GRU kernel runs float32 on the CPU only; use learner.gru_kernel=aten")
+        if not _build():
+            raise UserError(f"the compiled GRU kernel could not be built ({_state['error']}); "
+                            "use learner.gru_kernel=aten")
+        return True
+    return eligible and _build()
+
+
+def gru_unroll(rnn: nn.GRU, x: torch.Tensor, h0: torch.Tensor, kernel: str = "auto") -> tuple[torch.Tensor, torch.Tensor]:
+    """A one-layer, batch-first `rnn` over x [N, T, I] from h0 [N, H] -> (out [N, T, H], h_T [N, H])."""
+    if rnn.num_layers != 1 or rnn.bidirectional or not rnn.bias or not rnn.batch_first:
+        raise ValueError("gru_unroll supports one-layer, unidirectional, batch-first GRUs with biases")
+    if not _use_kernel(rnn, x, kernel):
+        out, h_t = rnn(x, h0[None])
+        return out, h_t[0]
+    # [T, N, 3H]: all input projections in one matmul, time-major as the kernel works.
+    gi = F.linear(x.transpose(0, 1), rnn.weight_ih_l0, rnn.bias_ih_l0)
+    if torch.is_grad_enabled() and any(t.requires_grad for t in (gi, h0, rnn.weight_hh_l0, rnn.bias_hh_l0)):
+        hs = _GRUSequence.apply(gi, h0.contiguous(), rnn.weight_hh_l0, rnn.bias_hh_l0)
+    else:
+        hs, _ = torch.ops.trama_gru.forward(gi, h0.contiguous(), rnn.weight_hh_l0, rnn.bias_hh_l0, False)
+    return hs[1:].transpose(0, 1), hs[-1]
+
+
+if __name__ == "__main__":  # `python -m trama_cli.nets.gru_sequence`: build the kernel ahead of a run
+    ok = kernel_available()
+    print("compiled GRU kernel:", "ready" if ok else f"unavailable ({_state['error']})")
+    sys.exit(0 if ok else 1)
