@@ -2,7 +2,9 @@
 
 Cases
 - learner update (ms, median of --repeats after warm-up) for QMIX / QPLEX / VDN at batch 32 x T x 5 agents,
-  protoss 5v5 shapes (obs 92, state 130, 11 actions), T = 100 and 200;
+  protoss 5v5 shapes (obs 92, state 130, 11 actions), T = 100 and 200, with the learner's default GRU
+  (the compiled kernel where it builds; the `gru_kernel` row says), plus QMIX on torch's GRU and the
+  GRUCell-loop reference at T = 100;
 - TRAMA vs QPLEX update (ms, mean of --trama-updates interleaved updates, VQ-VAE steps at their real rate;
   "unlabelled" = before the first clustering) and their ratio (target <= 1.3x), clustering at M = 5000
   (target <= 0.3 s) and classifier training per call (target <= 2 s), from benchmarks/trama_costs.py;
@@ -31,6 +33,7 @@ from trama_cli.learn.episodes import Episodes
 from trama_cli.learn.learner import QLearner
 from trama_cli.learn.methods import EnvSpec, build_method
 from trama_cli.nets.agent import RNNAgent, agent_input_dim, build_agent_inputs
+from trama_cli.nets.gru_sequence import kernel_available
 
 PROTOSS = EnvSpec(n_agents=5, n_actions=11, obs_dim=92, state_dim=130, episode_limit=200, unit_dim=8)
 
@@ -66,8 +69,8 @@ class GRUCellLoopAgent(RNNAgent):
         self.cell.weight_ih, self.cell.weight_hh = self.rnn.weight_ih_l0, self.rnn.weight_hh_l0
         self.cell.bias_ih, self.cell.bias_hh = self.rnn.bias_ih_l0, self.rnn.bias_hh_l0
 
-    def unroll(self, inputs: torch.Tensor, h0: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        b, t, a, _ = inputs.shape
+    def unroll(self, inputs: torch.Tensor, h0: torch.Tensor, kernel: str = "auto") -> tuple[torch.Tensor, torch.Tensor]:
+        b, t, a, _ = inputs.shape  # `kernel` is ignored: this is the reference being compared against
         x = torch.relu(self.fc1(inputs))  # [B, T, A, H]
         h = h0.reshape(b * a, self.hidden_dim)
         outs = []
@@ -78,9 +81,10 @@ class GRUCellLoopAgent(RNNAgent):
         return q, h.view(b, a, self.hidden_dim)
 
 
-def make_learner(method: str, agent_cls: type[RNNAgent] = RNNAgent) -> QLearner:
+def make_learner(method: str, agent_cls: type[RNNAgent] = RNNAgent, gru_kernel: str = "auto") -> QLearner:
     torch.manual_seed(0)
     cfg = Config(method=method)
+    cfg = replace(cfg, learner=replace(cfg.learner, gru_kernel=gru_kernel))
     m = build_method(cfg, PROTOSS, torch.Generator().manual_seed(0))
     agent = agent_cls(agent_input_dim(PROTOSS.obs_dim, PROTOSS.n_actions, PROTOSS.n_agents), PROTOSS.n_actions)
     return QLearner(agent, m.build_mixer(), m, cfg.learner)
@@ -189,9 +193,13 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
     print("benchmark,case,metric,value,unit")
+
+    # 1: the learner's GRU unrolls use the compiled kernel (learner.gru_kernel=auto found it), 0: torch's GRU.
+    row("gru_kernel", "compiled", float(kernel_available()), "bool")
     for t in (100, 200):
         cases = {m: make_learner(m) for m in ("qmix", "qplex", "vdn")}
         if t == 100:
+            cases["qmix_torch_gru"] = make_learner("qmix", gru_kernel="aten")  # learner.gru_kernel=aten
             cases["qmix_grucell_loop_reference"] = make_learner("qmix", GRUCellLoopAgent)
         times = bench_updates(cases, t, args.repeats)
         for name, ms in times.items():
