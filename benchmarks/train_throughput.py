@@ -142,18 +142,19 @@ def bench_float16() -> None:
     row("float16_storage", "greedy_action_changed_share", float(greedy_changed), "share")
 
 
-def bench_training(steps: int) -> None:
+def bench_training(steps: int, gru_kernel: str = "auto") -> None:
     from trama_cli.learn.loop import default_env_factory, train
     from trama_cli.runs import RunFolder
 
     cfg = Config(task="surcomb4", method="qplex", seed=0, t_max=steps)
-    cfg = replace(cfg, explore=replace(cfg.explore, epsilon_anneal_steps=50_000))
+    cfg = replace(cfg, explore=replace(cfg.explore, epsilon_anneal_steps=50_000),
+                  learner=replace(cfg.learner, gru_kernel=gru_kernel))
     with tempfile.TemporaryDirectory() as tmp:
         run = RunFolder.create(Path(tmp) / "run", cfg)
         t0 = time.perf_counter()
         counters = train(cfg, run, default_env_factory("sim"))
         elapsed = time.perf_counter() - t0
-    case = f"surcomb4_qplex_{steps}steps_B{cfg.batch_envs}"
+    case = f"surcomb4_qplex_{steps}steps_B{cfg.batch_envs}" + ("" if gru_kernel == "auto" else f"_gru_{gru_kernel}")
     row(case, "env_steps_per_s", counters.t_env / elapsed, "steps/s")
     row(case, "wall_s", elapsed, "s")
     row(case, "episodes", counters.episode, "episodes")
@@ -188,6 +189,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--repeats", type=int, default=15)
     parser.add_argument("--train-steps", type=int, default=50_000)
     parser.add_argument("--skip-train", action="store_true")
+    parser.add_argument("--train-gru-kernel", default="auto", choices=["auto", "cpp", "aten"],
+                        help="learner.gru_kernel of the whole-training case (aten: torch's GRU, for comparison)")
     parser.add_argument("--skip-trama", action="store_true", help="skip the TRAMA update / clustering / classifier rows")
     parser.add_argument("--trama-updates", type=int, default=20, help="updates timed per TRAMA-ratio case (a multiple of 10: one VQ-VAE step per 10)")
     args = parser.parse_args(argv)
@@ -215,7 +218,7 @@ def main(argv: list[str] | None = None) -> None:
     bench_buffer()
     bench_float16()
     if not args.skip_train:
-        bench_training(args.train_steps)
+        bench_training(args.train_steps, args.train_gru_kernel)
 
 
 if __name__ == "__main__":
