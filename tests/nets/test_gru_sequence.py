@@ -92,3 +92,19 @@ def test_kernel_choice_is_checked():
     # auto quietly uses torch's GRU where the kernel does not apply
     out, _ = gru_unroll(rnn, x.double(), h0.double(), "auto")
     assert out.dtype == torch.float64
+
+
+def test_a_stale_build_lock_is_removed_and_a_fresh_one_kept(tmp_path):
+    import os
+    import time
+
+    build = gru_sequence._build_dir(str(tmp_path))
+    assert build.parent == tmp_path and f"torch{torch.__version__.split('+')[0]}" in build.name
+    lock = build / "lock"
+    lock.touch()
+    gru_sequence._build_dir(str(tmp_path))
+    assert lock.exists()  # another process may be building right now
+    old = time.time() - gru_sequence.STALE_LOCK_S - 60
+    os.utime(lock, (old, old))
+    gru_sequence._build_dir(str(tmp_path))
+    assert not lock.exists()

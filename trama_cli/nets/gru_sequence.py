@@ -6,8 +6,8 @@ memory, plus as many autograd nodes. `gru_kernel.cpp` does a forward step as one
 vectorised pass, a backward step likewise (measured at [160, 101, 64]: forward+backward 46 vs 61 ms,
 one thread; a whole QMIX update about 20% faster). It is built on first use with torch's JIT extension
 loader (g++ and ninja, ~15 s once; cached under TORCH_EXTENSIONS_DIR, ~/.cache/torch_extensions by
-default). Where it cannot be built, or the tensors are not float32 on the CPU, `nn.GRU` runs instead:
-the same maths, equal up to float rounding.
+default, one folder per Python and torch version). Where it cannot be built, or the tensors are not
+float32 on the CPU, `nn.GRU` runs instead: the same maths, equal up to float rounding.
 
 `kernel`: "auto" (the compiled kernel if it builds, else ATen), "cpp" (the compiled kernel or an
 error), "aten" (always `nn.GRU`).
@@ -15,10 +15,12 @@ error), "aten" (always `nn.GRU`).
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import sys
 import sysconfig
+import time
 from pathlib import Path
 
 import torch
@@ -29,6 +31,7 @@ from trama_cli.errors import UserError
 
 KERNELS = ("auto", "cpp", "aten")
 _SOURCE = Path(__file__).with_name("gru_kernel.cpp")
+STALE_LOCK_S = 600.0  # a build takes ~15 s on 2 cores
 _state: dict[str, object] = {}  # "ok": bool once a build was tried; "error": why it failed
 log = logging.getLogger(__name__)
 
@@ -46,9 +49,11 @@ def _build() -> bool:
             os.environ["PATH"] = scripts + os.pathsep + os.environ.get("PATH", "")
         # -ffast-math lets gcc vectorise exp/tanh through glibc's libmvec; AVX2 only where torch found it.
         simd = ["-mavx2", "-mfma"] if torch.backends.cpu.get_cpu_capability() in ("AVX2", "AVX512") else []
+        build = _build_dir(cpp_extension.get_default_build_root())
         cpp_extension.load(
             name="trama_gru_kernel",
             sources=[str(_SOURCE)],
+            build_directory=str(build),
             extra_cflags=["-O3", "-ffast-math", *simd],
             extra_ldflags=["-lmvec", "-lm"],
             is_python_module=False,
@@ -60,6 +65,20 @@ def _build() -> bool:
         _state["error"] = f"{type(exc).__name__}: {str(exc).strip().splitlines()[-1] if str(exc).strip() else ''}"
         log.warning("the compiled GRU kernel is unavailable (%s); using torch's GRU", _state["error"])
     return bool(_state["ok"])
+
+
+def _build_dir(root: str) -> Path:
+    """One build folder per Python and torch version (the binary links against torch's ABI). A lock left by a
+    build that was killed would make every later run wait forever (torch's loader waits for it to go), so a
+    lock older than any real build is removed."""
+    tag = f"py{sys.version_info.major}{sys.version_info.minor}_torch{torch.__version__.replace('+', '_')}"
+    build = Path(root) / f"trama_gru_kernel_{tag}"
+    build.mkdir(parents=True, exist_ok=True)
+    lock = build / "lock"
+    with contextlib.suppress(FileNotFoundError):
+        if time.time() - lock.stat().st_mtime > STALE_LOCK_S:
+            lock.unlink()
+    return build
 
 
 def kernel_available() -> bool:
