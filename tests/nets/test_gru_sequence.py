@@ -108,3 +108,11 @@ def test_a_stale_build_lock_is_removed_and_a_fresh_one_kept(tmp_path):
     os.utime(lock, (old, old))
     gru_sequence._build_dir(str(tmp_path))
     assert not lock.exists()
+
+
+@needs_kernel
+def test_loading_the_kernel_leaves_the_processs_float_mode_alone():
+    # -ffast-math must not bring in flush-to-zero for the whole process (gcc's crtfastmath on some linkers).
+    kernel_available()
+    tiny = torch.tensor([1e-40], dtype=torch.float32)
+    assert float(tiny * 0.5) > 0.0
