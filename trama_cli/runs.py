@@ -156,8 +156,12 @@ class RunFolder:
         except (OSError, json.JSONDecodeError):
             return {}
 
-    def write_run_json(self, *, command: list[str] | None = None, t_env: int, wall_s: float, started: bool = False) -> None:
+    def write_run_json(
+        self, *, command: list[str] | None = None, t_env: int, wall_s: float, started: bool = False,
+        extra: dict[str, Any] | None = None,
+    ) -> None:
         info = self.read_run_json()
+        info.update(extra or {})
         now = _now()
         if started or "started_at" not in info:
             info.update(started_at=now, git_commit=_git_commit(), versions=_versions(), host=socket.gethostname())

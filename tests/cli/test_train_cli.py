@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import pytest
@@ -38,6 +39,10 @@ def snapshot(root: Path) -> dict[str, tuple[int, int]]:
 def test_train_creates_the_run_folder(trained):
     for name in ("config.yaml", "run.json", "metrics.csv", "checkpoints/best/state.pt"):
         assert (trained / name).exists(), name
+    from trama_cli.nets.gru_sequence import kernel_available
+
+    info = json.loads((trained / "run.json").read_text())
+    assert info["gru_kernel"] == ("cpp" if kernel_available() else "aten")  # what ran under learner.gru_kernel=auto
     cfg = load_config_yaml((trained / "config.yaml").read_text())
     expected = resolve_new_config("surcomb4", "qplex", 3, 200, 2, [a for a in TINY if a != "--set"])
     assert cfg == expected and cfg.explore.epsilon_anneal_steps == 50_000
@@ -107,3 +112,16 @@ def test_bad_input_is_one_line_exit_2_and_changes_nothing(trained, tmp_path):
         assert len(lines) == 1 and message in lines[0], (args, result.output)
         assert snapshot(runs) == before_runs, args
         assert snapshot(trained) == before_trained, args
+
+
+def test_asking_for_the_compiled_gru_kernel_where_it_cannot_build_fails_before_any_write(monkeypatch, tmp_path):
+    from trama_cli.nets import gru_sequence
+
+    monkeypatch.setattr(gru_sequence, "_state", {"ok": False, "error": "RuntimeError: no g++"})
+    runs = tmp_path / "runs"
+    result = CliRunner().invoke(
+        app, ["train", "surcomb4", "--set", "learner.gru_kernel=cpp", "--runs-dir", str(runs), *TINY]
+    )
+    assert result.exit_code == 2
+    assert "could not be built (RuntimeError: no g++); use learner.gru_kernel=aten" in result.output
+    assert not runs.exists()

@@ -19,6 +19,7 @@ from trama_cli.envs import close_env
 from trama_cli.errors import UserError
 from trama_cli.learn.loop import Counters, EnvFactory, build_agent_and_method, default_env_factory, train
 from trama_cli.learn.methods import METHODS, EnvSpec, check_method
+from trama_cli.nets.gru_sequence import resolved_kernel
 from trama_cli.runs import RunFolder, load_checkpoint_file, run_dir_for
 
 
@@ -76,6 +77,7 @@ def preflight(cfg: Config) -> None:
 
     On backend sc2 this checks that SMACv2 and StarCraft II are installed; the game itself does not start.
     """
+    resolved_kernel(cfg.learner.gru_kernel)  # learner.gru_kernel=cpp without a compiler: fails here
     env = default_env_factory(cfg.env.backend)(cfg.task, 1, 0)
     try:
         build_agent_and_method(cfg, EnvSpec.from_env_info(env.env_info))

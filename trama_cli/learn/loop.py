@@ -29,6 +29,7 @@ from trama_cli.learn.learner import QLearner
 from trama_cli.learn.methods import EnvSpec, Method, build_method
 from trama_cli.learn.runner import EpisodeStats, run_episodes
 from trama_cli.nets.agent import RNNAgent, agent_input_dim, epsilon_at
+from trama_cli.nets.gru_sequence import resolved_kernel
 from trama_cli.runs import MetricsWriter, RunFolder, load_checkpoint_file
 
 EnvFactory = Callable[[str, int, int], BatchedEnv]
@@ -261,8 +262,11 @@ def train(
     should_stop: Callable[[Counters], bool] | None = None,
 ) -> Counters:
     """Train until cfg.t_max env steps (or `should_stop` says so after a round); returns the counters."""
+    kernel = resolved_kernel(cfg.learner.gru_kernel)  # builds the compiled GRU kernel before the clock starts
     c = build(cfg, env_factory)
     counters, acc = restore(c, run, env_factory) if resume else (Counters(), Accumulator())
+    # What ran, not only what was asked: "auto" rounds differently where the kernel could not be built.
+    run.write_run_json(t_env=counters.t_env, wall_s=counters.wall_s, extra={"gru_kernel": kernel})
     metrics = MetricsWriter(run.metrics_path, keep_rows=counters.metrics_rows if resume else None)
     session_start = time.monotonic()
     wall0 = counters.wall_s

@@ -99,20 +99,26 @@ class _GRUSequence(torch.autograd.Function):
         return d_gi, d_h0, d_w_hh, d_b_hh
 
 
-def _use_kernel(rnn: nn.GRU, x: torch.Tensor, kernel: str) -> bool:
+def resolved_kernel(kernel: str) -> str:
+    """What a float32 CPU unroll under `kernel` runs: "cpp" or "aten" (builds the kernel now unless "aten")."""
     if kernel not in KERNELS:
         raise UserError(f"unknown GRU kernel {kernel!r}; choose one of: {', '.join(KERNELS)}")
     if kernel == "aten":
-        return False
-    eligible = x.device.type == "cpu" and x.dtype == torch.float32 and rnn.weight_hh_l0.dtype == torch.float32
+        return "aten"
+    if _build():
+        return "cpp"
     if kernel == "cpp":
-        if not eligible:
-            raise UserError("the compiled GRU kernel runs float32 on the CPU only; use learner.gru_kernel=aten")
-        if not _build():
-            raise UserError(f"the compiled GRU kernel could not be built ({_state['error']}); "
-                            "use learner.gru_kernel=aten")
-        return True
-    return eligible and _build()
+        raise UserError(f"the compiled GRU kernel could not be built ({_state['error']}); use learner.gru_kernel=aten")
+    return "aten"
+
+
+def _use_kernel(rnn: nn.GRU, x: torch.Tensor, kernel: str) -> bool:
+    eligible = x.device.type == "cpu" and x.dtype == torch.float32 and rnn.weight_hh_l0.dtype == torch.float32
+    if kernel == "cpp" and not eligible:
+        raise UserError("the compiled GRU kernel runs float32 on the CPU only; use learner.gru_kernel=aten")
+    if kernel == "auto" and not eligible:
+        return False
+    return resolved_kernel(kernel) == "cpp"
 
 
 def gru_unroll(rnn: nn.GRU, x: torch.Tensor, h0: torch.Tensor, kernel: str = "auto") -> tuple[torch.Tensor, torch.Tensor]:
