@@ -43,6 +43,7 @@ def test_train_creates_the_run_folder(trained):
 
     info = json.loads((trained / "run.json").read_text())
     assert info["gru_kernel"] == ("cpp" if kernel_available() else "aten")  # what ran under learner.gru_kernel=auto
+    assert info["torch_threads"] == 1  # tests pin one thread (conftest)
     cfg = load_config_yaml((trained / "config.yaml").read_text())
     expected = resolve_new_config("surcomb4", "qplex", 3, 200, 2, [a for a in TINY if a != "--set"])
     assert cfg == expected and cfg.explore.epsilon_anneal_steps == 50_000
@@ -125,3 +126,20 @@ def test_asking_for_the_compiled_gru_kernel_where_it_cannot_build_fails_before_a
     assert result.exit_code == 2
     assert "could not be built (RuntimeError: no g++); use learner.gru_kernel=aten" in result.output
     assert not runs.exists()
+
+
+def test_threads_sets_torchs_threads_for_the_run_and_is_recorded(tmp_path):
+    before = torch.get_num_threads()
+    try:
+        runs = tmp_path / "runs"
+        bad = CliRunner().invoke(app, ["train", "surcomb4", "--threads", "0", "--runs-dir", str(runs), *TINY])
+        assert bad.exit_code == 2 and "--threads must be at least 1" in bad.output and not runs.exists()
+        ok = CliRunner().invoke(
+            app, ["train", "surcomb4", "--method", "vdn", "--t-max", "100", "--batch-envs", "2", "--threads", "2",
+                  "--runs-dir", str(runs), *TINY],
+        )
+        assert ok.exit_code == 0, ok.output
+        info = json.loads((runs / "surcomb4" / "vdn" / "vdn_seed0" / "run.json").read_text())
+        assert info["torch_threads"] == 2
+    finally:
+        torch.set_num_threads(before)

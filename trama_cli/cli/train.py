@@ -174,8 +174,17 @@ def register(app: App) -> None:
             None, "--ablation", help="TRAMA only: comma-separated ablations no-init, jt, one-hot (combinable)."
         ),
         backend: Backend = typer.Option(None, "--backend", help=f"{BACKEND_HELP} Default: config env.backend (sim)."),
+        threads: int = typer.Option(
+            None, "--threads", help="Torch CPU threads (default: torch's). 1 suits runs side by side on few cores."
+        ),
     ) -> None:
         """Train a method on a task; writes runs/<task>/<method>/<run_id>/."""
+        if threads is not None:
+            if threads < 1:
+                raise UserError(f"--threads must be at least 1 (got {threads})")
+            import torch
+
+            torch.set_num_threads(threads)
         console = Console()
         if resume is not None:
             if task is not None or overrides or name is not None or batch_envs is not None or any(

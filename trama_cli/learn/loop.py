@@ -266,7 +266,9 @@ def train(
     c = build(cfg, env_factory)
     counters, acc = restore(c, run, env_factory) if resume else (Counters(), Accumulator())
     # What ran, not only what was asked: "auto" rounds differently where the kernel could not be built.
-    run.write_run_json(t_env=counters.t_env, wall_s=counters.wall_s, extra={"gru_kernel": kernel})
+    # Thread count too: CPU matmuls may round differently with another one.
+    run.write_run_json(t_env=counters.t_env, wall_s=counters.wall_s,
+                       extra={"gru_kernel": kernel, "torch_threads": torch.get_num_threads()})
     metrics = MetricsWriter(run.metrics_path, keep_rows=counters.metrics_rows if resume else None)
     session_start = time.monotonic()
     wall0 = counters.wall_s
