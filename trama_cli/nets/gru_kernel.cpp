@@ -41,11 +41,12 @@ inline void forward_row(const float* __restrict__ a, const float* __restrict__ b
 }
 
 // The same row backwards: saved (r, z, n, gh_n), the step's input state h, the gradient w.r.t. its output
-// (dh from later steps + go from the loss) -> gate gradients (input part da, hidden part db) and the direct
-// part of the gradient w.r.t. h.
+// (dh from later steps + go from the loss) -> gate gradients (input part da; hidden part db, whose r and z
+// thirds equal da's, and its n third again in db_n for the weight gradient) and the direct part of the
+// gradient w.r.t. h.
 inline void backward_row(const float* __restrict__ s, const float* __restrict__ h, const float* __restrict__ go,
                          const float* __restrict__ dh, float* __restrict__ da, float* __restrict__ db,
-                         float* __restrict__ direct, int64_t H) {
+                         float* __restrict__ db_n, float* __restrict__ direct, int64_t H) {
   for (int64_t j = 0; j < H; ++j) {
     const float g = dh[j] + go[j];
     const float r = s[j], z = s[H + j], n = s[2 * H + j], hn = s[3 * H + j];
@@ -58,6 +59,7 @@ inline void backward_row(const float* __restrict__ s, const float* __restrict__ 
     db[j] = dr;
     db[H + j] = dz;
     db[2 * H + j] = dn * r;
+    db_n[j] = dn * r;
     direct[j] = g * z;
   }
 }
@@ -106,7 +108,10 @@ std::vector<at::Tensor> gru_backward(const at::Tensor& d_hs_in, const at::Tensor
   const at::Tensor d_hs = d_hs_in.contiguous();
   const int64_t T = d_hs.size(0) - 1, N = d_hs.size(1), H = d_hs.size(2);
   at::Tensor d_gi = at::empty({T, N, 3 * H}, d_hs.options());
-  at::Tensor d_gh = at::empty({T, N, 3 * H}, d_hs.options());
+  // Only the n third of the hidden-side gate gradients is kept for all steps (its r and z thirds are d_gi's);
+  // the whole of one step's, which the recurrence needs, lives in a scratch that stays in cache.
+  at::Tensor d_gh_n = at::empty({T, N, H}, d_hs.options());
+  at::Tensor d_gh_t = at::empty({N, 3 * H}, d_hs.options());
   // dh: gradient w.r.t. hs[t + 1] arriving from later steps (none after the last).
   at::Tensor dh = at::zeros({N, H}, d_hs.options());
   at::Tensor direct = at::empty({N, H}, d_hs.options());
@@ -114,23 +119,26 @@ std::vector<at::Tensor> gru_backward(const at::Tensor& d_hs_in, const at::Tensor
   const float* sv = saved.data_ptr<float>();
   const float* hs_p = hs.data_ptr<float>();
   float* dgi_p = d_gi.data_ptr<float>();
-  float* dgh_p = d_gh.data_ptr<float>();
+  float* dghn_p = d_gh_n.data_ptr<float>();
+  float* dght_p = d_gh_t.data_ptr<float>();
   for (int64_t t = T - 1; t >= 0; --t) {
     const float* dh_p = dh.data_ptr<float>();
     float* direct_p = direct.data_ptr<float>();
     at::parallel_for(0, N, 16, [&](int64_t begin, int64_t end) {
       for (int64_t i = begin; i < end; ++i) {
         backward_row(sv + (t * N + i) * 4 * H, hs_p + (t * N + i) * H, g_out + ((t + 1) * N + i) * H, dh_p + i * H,
-                     dgi_p + (t * N + i) * 3 * H, dgh_p + (t * N + i) * 3 * H, direct_p + i * H, H);
+                     dgi_p + (t * N + i) * 3 * H, dght_p + i * 3 * H, dghn_p + (t * N + i) * H, direct_p + i * H, H);
       }
     });
     // Gradient w.r.t. hs[t]: the direct path plus the path through the hidden projection.
-    at::addmm_out(dh, direct, d_gh[t], w_hh);
+    at::addmm_out(dh, direct, d_gh_t, w_hh);
   }
   dh.add_(d_hs[0]);
-  const at::Tensor flat_gh = d_gh.view({T * N, 3 * H});
-  at::Tensor d_w_hh = at::mm(flat_gh.t(), hs.narrow(0, 0, T).view({T * N, H}));
-  at::Tensor d_b_hh = flat_gh.sum(0);
+  const at::Tensor h_flat = hs.narrow(0, 0, T).view({T * N, H});
+  const at::Tensor rz = d_gi.view({T * N, 3 * H}).narrow(1, 0, 2 * H);  // strided rows: BLAS reads them in place
+  const at::Tensor n_part = d_gh_n.view({T * N, H});
+  at::Tensor d_w_hh = at::cat({at::mm(rz.t(), h_flat), at::mm(n_part.t(), h_flat)}, 0);
+  at::Tensor d_b_hh = at::cat({rz.sum(0), n_part.sum(0)}, 0);
   return {d_gi, dh, d_w_hh, d_b_hh};
 }
 
