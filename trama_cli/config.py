@@ -72,7 +72,7 @@ class LearnerConfig:
 
     gru_kernel: str = "auto"
     """How the learner unrolls the agent's (and TRAMA's predictor's) GRU over a batch: "auto" = the compiled
-    CPU kernel of nets/gru_kernel.cpp where it builds (g++ and ninja; about 20% faster updates here), else
+    CPU kernel of nets/gru_kernel.cpp where it builds (g++ and ninja; about 25% faster updates here), else
     torch's; "cpp" = the kernel or an error; "aten" = torch's nn.GRU. The same maths up to float rounding."""
 
     timeout_is_terminal: bool = True
