@@ -28,7 +28,7 @@ def _loss_and_grads(rnn: nn.GRU, x: torch.Tensor, h0: torch.Tensor, kernel: str)
 def test_kernel_matches_torch_gru_outputs_and_gradients(n, t, i, h):
     torch.manual_seed(0)
     rnn = nn.GRU(i, h, batch_first=True)
-    x = torch.randn(n, t, i, requires_grad=True)
+    x = torch.randn(t, n, i, requires_grad=True)  # time-major
     h0 = torch.randn(n, h, requires_grad=True)
     out_a, ht_a, grads_a = _loss_and_grads(rnn, x, h0, "aten")
     out_c, ht_c, grads_c = _loss_and_grads(rnn, x, h0, "cpp")
@@ -43,12 +43,12 @@ def test_kernel_matches_torch_gru_outputs_and_gradients(n, t, i, h):
 def test_kernel_without_grad_matches_and_final_state_is_last_output():
     torch.manual_seed(1)
     rnn = nn.GRU(6, 8, batch_first=True)
-    x, h0 = torch.randn(5, 12, 6), torch.randn(5, 8)
+    x, h0 = torch.randn(12, 5, 6), torch.randn(5, 8)
     with torch.no_grad():
         out_c, ht_c = gru_unroll(rnn, x, h0, "cpp")
         out_a, ht_a = gru_unroll(rnn, x, h0, "aten")
     torch.testing.assert_close(out_c, out_a, rtol=1e-5, atol=1e-5)
-    assert torch.equal(ht_c, out_c[:, -1])
+    assert torch.equal(ht_c, out_c[-1])
     assert not out_c.requires_grad
 
 
@@ -56,7 +56,7 @@ def test_kernel_without_grad_matches_and_final_state_is_last_output():
 def test_kernel_is_deterministic():
     torch.manual_seed(2)
     rnn = nn.GRU(4, 8, batch_first=True)
-    x, h0 = torch.randn(9, 6, 4, requires_grad=True), torch.randn(9, 8, requires_grad=True)
+    x, h0 = torch.randn(6, 9, 4, requires_grad=True), torch.randn(9, 8, requires_grad=True)
     first = _loss_and_grads(rnn, x, h0, "cpp")
     second = _loss_and_grads(rnn, x, h0, "cpp")
     assert torch.equal(first[0], second[0])
@@ -72,11 +72,11 @@ def test_auto_falls_back_to_torch_when_the_kernel_cannot_be_built(monkeypatch, c
     monkeypatch.setattr("torch.utils.cpp_extension.load", broken_load)
     torch.manual_seed(3)
     rnn = nn.GRU(4, 8, batch_first=True)
-    x, h0 = torch.randn(3, 5, 4), torch.randn(3, 8)
+    x, h0 = torch.randn(5, 3, 4), torch.randn(3, 8)
     with caplog.at_level(logging.WARNING):
         out, h_t = gru_unroll(rnn, x, h0, "auto")
-    ref, ref_t = rnn(x, h0[None])
-    assert torch.equal(out, ref) and torch.equal(h_t, ref_t[0])
+    ref, ref_t = rnn(x.transpose(0, 1), h0[None])  # the batch-first module on the same sequences
+    assert torch.equal(out, ref.transpose(0, 1)) and torch.equal(h_t, ref_t[0])
     assert "no compiler here" in caplog.text
     with pytest.raises(UserError, match="could not be built.*learner.gru_kernel=aten"):
         gru_unroll(rnn, x, h0, "cpp")
@@ -84,7 +84,7 @@ def test_auto_falls_back_to_torch_when_the_kernel_cannot_be_built(monkeypatch, c
 
 def test_kernel_choice_is_checked():
     rnn = nn.GRU(4, 8, batch_first=True)
-    x, h0 = torch.randn(3, 5, 4), torch.randn(3, 8)
+    x, h0 = torch.randn(5, 3, 4), torch.randn(3, 8)
     with pytest.raises(UserError, match="unknown GRU kernel 'fast'"):
         gru_unroll(rnn, x, h0, "fast")
     with pytest.raises(UserError, match="float32 on the CPU only"):

@@ -60,10 +60,10 @@ class RNNAgent(nn.Module):
         if inputs.shape[-1] != self.input_dim:
             raise ValueError(f"agent input has {inputs.shape[-1]} features, expected {self.input_dim}")
         b, t, a, _ = inputs.shape
-        # fc1 first (64 < F features to move), then [B, T, A, H] -> [B*A, T, H]: one GRU call for all sequences.
-        x = F.relu(self.fc1(inputs)).permute(0, 2, 1, 3).reshape(b * a, t, self.hidden_dim)
-        out, h_t = gru_unroll(self.rnn, x, h0.reshape(b * a, self.hidden_dim), kernel)
-        q = self.fc2(out).reshape(b, a, t, self.n_actions).permute(0, 2, 1, 3)
+        # fc1 first (64 < F features to move), then [B, T, A, H] -> [T, B*A, H]: one GRU call for all sequences.
+        x = F.relu(self.fc1(inputs)).transpose(0, 1).reshape(t, b * a, self.hidden_dim)
+        out, h_t = gru_unroll(self.rnn, x, h0.reshape(b * a, self.hidden_dim), kernel)  # [T, B*A, H]
+        q = self.fc2(out).view(t, b, a, self.n_actions).transpose(0, 1)
         return q, h_t.reshape(b, a, self.hidden_dim)
 
     def step(self, inputs: torch.Tensor, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

@@ -122,19 +122,22 @@ def _use_kernel(rnn: nn.GRU, x: torch.Tensor, kernel: str) -> bool:
 
 
 def gru_unroll(rnn: nn.GRU, x: torch.Tensor, h0: torch.Tensor, kernel: str = "auto") -> tuple[torch.Tensor, torch.Tensor]:
-    """A one-layer, batch-first `rnn` over x [N, T, I] from h0 [N, H] -> (out [N, T, H], h_T [N, H])."""
-    if rnn.num_layers != 1 or rnn.bidirectional or not rnn.bias or not rnn.batch_first:
-        raise ValueError("gru_unroll supports one-layer, unidirectional, batch-first GRUs with biases")
+    """The one-layer `rnn`'s cell over time-major x [T, N, I] from h0 [N, H] -> (out [T, N, H], h_T [N, H]).
+
+    Time-major whatever rnn.batch_first says (only its weights are used): callers build [T, N, .] rows
+    directly, and the kernel's outputs come back contiguous, with no layout round trip."""
+    if rnn.num_layers != 1 or rnn.bidirectional or not rnn.bias:
+        raise ValueError("gru_unroll supports one-layer, unidirectional GRUs with biases")
+    weights = (rnn.weight_ih_l0, rnn.weight_hh_l0, rnn.bias_ih_l0, rnn.bias_hh_l0)
     if not _use_kernel(rnn, x, kernel):
-        out, h_t = rnn(x, h0[None])
+        out, h_t = torch.gru(x, h0[None], weights, True, 1, 0.0, rnn.training, False, False)
         return out, h_t[0]
-    # [T, N, 3H]: all input projections in one matmul, time-major as the kernel works.
-    gi = F.linear(x.transpose(0, 1), rnn.weight_ih_l0, rnn.bias_ih_l0)
+    gi = F.linear(x, rnn.weight_ih_l0, rnn.bias_ih_l0)  # [T, N, 3H]: all input projections in one matmul
     if torch.is_grad_enabled() and any(t.requires_grad for t in (gi, h0, rnn.weight_hh_l0, rnn.bias_hh_l0)):
         hs = _GRUSequence.apply(gi, h0.contiguous(), rnn.weight_hh_l0, rnn.bias_hh_l0)
     else:
         hs, _ = torch.ops.trama_gru.forward(gi, h0.contiguous(), rnn.weight_hh_l0, rnn.bias_hh_l0, False)
-    return hs[1:].transpose(0, 1), hs[-1]
+    return hs[1:], hs[-1]
 
 
 if __name__ == "__main__":  # `python -m trama_cli.nets.gru_sequence`: build the kernel ahead of a run

@@ -44,10 +44,10 @@ class ClassPredictor(nn.Module):
         -> logits [B, T, A, K], h_T [B, A, H]. `kernel`: see nets/gru_sequence.py."""
         self._check(x, h0, 4)
         B, T, A, _ = x.shape
-        seq = F.relu(self.fc_in(x)).permute(0, 2, 1, 3).reshape(B * A, T, self.hidden_dim)  # [B*A, T, H]
+        seq = F.relu(self.fc_in(x)).transpose(0, 1).reshape(T, B * A, self.hidden_dim)  # [T, B*A, H]
         h = seq.new_zeros(B * A, self.hidden_dim) if h0 is None else h0.reshape(B * A, self.hidden_dim)
-        out, h_T = gru_unroll(self.gru, seq, h, kernel)  # [B*A, T, H], [B*A, H]
-        logits = self.fc_out(out).reshape(B, A, T, self.n_cl).permute(0, 2, 1, 3)  # [B, T, A, K]
+        out, h_T = gru_unroll(self.gru, seq, h, kernel)  # [T, B*A, H], [B*A, H]
+        logits = self.fc_out(out).view(T, B, A, self.n_cl).transpose(0, 1)  # [B, T, A, K]
         return logits, h_T.reshape(B, A, self.hidden_dim)
 
     def step(self, x: torch.Tensor, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
