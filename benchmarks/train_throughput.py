@@ -5,6 +5,7 @@ Cases
   protoss 5v5 shapes (obs 92, state 130, 11 actions), T = 100 and 200, with the learner's default GRU
   (the compiled kernel where it builds; the `gru_kernel` row says), plus QMIX on torch's GRU and the
   GRUCell-loop reference at T = 100;
+- one GRU unroll, forward + backward, at [160 rows, 101 steps, 64]: compiled kernel vs torch's GRU;
 - TRAMA vs QPLEX update (ms, mean of --trama-updates interleaved updates, VQ-VAE steps at their real rate;
   "unlabelled" = before the first clustering) and their ratio (target <= 1.3x), clustering at M = 5000
   (target <= 0.3 s) and classifier training per call (target <= 2 s), from benchmarks/trama_costs.py;
@@ -103,6 +104,27 @@ def bench_updates(cases: dict[str, QLearner], t: int, repeats: int) -> dict[str,
             learner.update(batch, 0)
             times[name].append(time.perf_counter() - t0)
     return {name: 1000 * statistics.median(v) for name, v in times.items()}
+
+
+def bench_gru(repeats: int, t: int = 101, n: int = 160, h: int = 64) -> None:
+    """One GRU unroll, forward + backward, at the learner's shapes (B*A = 160 rows, T+1 = 101 steps): the compiled
+    kernel vs torch's GRU, interleaved (medians)."""
+    from trama_cli.nets.gru_sequence import gru_unroll
+
+    torch.manual_seed(0)
+    rnn = torch.nn.GRU(h, h)
+    x, h0 = torch.randn(t, n, h, requires_grad=True), torch.zeros(n, h)
+    kernels = ["aten", "cpp"] if kernel_available() else ["aten"]
+    times: dict[str, list[float]] = {k: [] for k in kernels}
+    for i in range(repeats + 2):
+        for k in kernels:
+            t0 = time.perf_counter()
+            out, _ = gru_unroll(rnn, x, h0, k)
+            out.sum().backward()
+            if i >= 2:
+                times[k].append(time.perf_counter() - t0)
+    for k, v in times.items():
+        row(f"gru_unroll_fwd_bwd_n{n}_t{t}_h{h}_{k}", "ms", 1000 * statistics.median(v), "ms")
 
 
 def bench_buffer() -> None:
@@ -213,6 +235,7 @@ def main(argv: list[str] | None = None) -> None:
             ratio = times["qmix"] / times["qmix_grucell_loop_reference"]
             row("update_qmix_vs_grucell_loop_b32_t100_a5", "ratio", ratio, "x")
             row("update_qmix_vs_grucell_loop_b32_t100_a5", "target_ratio_60_over_95", 60 / 95, "x")
+    bench_gru(args.repeats)
     if not args.skip_trama:
         bench_trama(args.trama_updates)
     bench_buffer()
