@@ -5,7 +5,15 @@ from __future__ import annotations
 import pytest
 import torch
 
-from trama_cli.nets.agent import RNNAgent, build_agent_inputs, epsilon_at, epsilon_greedy, greedy_actions
+from trama_cli.nets.agent import (
+    IndexedExtra,
+    RNNAgent,
+    build_agent_inputs,
+    epsilon_at,
+    epsilon_greedy,
+    greedy_actions,
+)
+from trama_cli.nets.trajectory_class import ClassRepresentation
 
 
 @pytest.mark.parametrize("n_agents", [1, 3])
@@ -29,6 +37,38 @@ def test_agents_differ_only_through_their_inputs():
     x = torch.randn(1, 3, 1, 6).expand(1, 3, 2, 6)  # two agents, identical inputs
     q, _ = agent.unroll(x, torch.zeros(1, 2, 8))
     torch.testing.assert_close(q[:, :, 0], q[:, :, 1])
+
+
+@pytest.mark.parametrize(("mode", "frozen"), [("mlp", False), ("mlp", True), ("one_hot", False)])
+def test_indexed_extra_equals_the_concatenated_input(mode, frozen):
+    """fc1 over (table, class index) is fc1 over [inputs, table[k]]: same Q-values, same gradients for the
+    agent and for f_g (none when frozen)."""
+    torch.manual_seed(0)
+    n_cl, f = 3, 6
+    rep = ClassRepresentation(n_cl, dim=5, mode=mode, frozen=frozen)
+    agent = RNNAgent(input_dim=f + rep.out_dim, n_actions=4, hidden_dim=8)
+    x = torch.randn(2, 5, 3, f)
+    k = torch.randint(0, n_cl, (2, 5, 3))
+    h0 = torch.randn(2, 3, 8)
+    grads = []
+    for extra in (rep(k), IndexedExtra(rep.table(), k)):
+        agent.zero_grad()
+        rep.zero_grad()
+        q, h = agent.unroll(x, h0, extra=extra)
+        (q.pow(2).sum() + h.sum()).backward()
+        grads.append((q.detach(), [p.grad.clone() for p in agent.parameters()],
+                      [None if p.grad is None else p.grad.clone() for p in rep.parameters()]))
+    (q_dense, agent_dense, rep_dense), (q_idx, agent_idx, rep_idx) = grads
+    torch.testing.assert_close(q_idx, q_dense)
+    for a, b in zip(agent_idx, agent_dense, strict=True):
+        torch.testing.assert_close(a, b)
+    for a, b in zip(rep_idx, rep_dense, strict=True):
+        assert (a is None) == (b is None) == frozen
+        if a is not None:
+            torch.testing.assert_close(a, b)
+    assert mode == "one_hot" or frozen or any(g.abs().sum() > 0 for g in rep_idx)
+    with pytest.raises(ValueError, match="features"):
+        agent.unroll(x[..., :-1], h0, extra=IndexedExtra(rep.table(), k))
 
 
 def test_agent_inputs_layout():

@@ -129,6 +129,14 @@ def test_gradient_reaches_f_g_unless_frozen() -> None:
     assert all(p.grad is None for p in frozen.parameters())
 
 
+def test_table_rows_are_the_class_representations() -> None:
+    torch.manual_seed(0)
+    for rep in (ClassRepresentation(K, dim=32), ClassRepresentation(K, mode="one_hot")):
+        table = rep.table()
+        assert table.shape == (K, rep.out_dim)
+        torch.testing.assert_close(table[torch.tensor([2, 0, 1])], rep(torch.tensor([2, 0, 1])))
+
+
 def test_one_hot_ablation_is_the_one_hot() -> None:
     rep = ClassRepresentation(K, mode="one_hot")
     assert rep.out_dim == K and not list(rep.parameters())

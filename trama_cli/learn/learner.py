@@ -79,14 +79,13 @@ class QLearner:
         # Previous actions, shifted right by one step: -1 (no action) at t = 0.
         last = torch.cat([torch.full_like(batch.actions[:, :1], -1), batch.actions], dim=1)  # [B, T+1, A]
         base = build_agent_inputs(batch.obs, last, n_actions)  # [B, T+1, A, F]
-        inputs = self._with_extra(batch, base, target=False)
-        target_inputs = self._with_extra(batch, base, target=True)
-
         a = batch.actions.shape[2]
         h0 = self.agent.initial_state(b * a).view(b, a, self.agent.hidden_dim)
-        q, _ = self.agent.unroll(inputs, h0, self.cfg.gru_kernel)  # [B, T+1, A, n]
+        extra = self.method.learn_extra(batch, base, target=False)
+        q, _ = self.agent.unroll(base, h0, self.cfg.gru_kernel, extra)  # [B, T+1, A, n]
         with torch.no_grad():
-            q_target, _ = self.target_agent.unroll(target_inputs, h0, self.cfg.gru_kernel)
+            target_extra = self.method.learn_extra(batch, base, target=True)
+            q_target, _ = self.target_agent.unroll(base, h0, self.cfg.gru_kernel, target_extra)
 
         mask = batch.filled  # [B, T]
         # Padded slots have no available action; let them "have" no-op so no -1e7 values leak into sums.
@@ -138,10 +137,6 @@ class QLearner:
         }
         metrics.update(extra_metrics)
         return metrics
-
-    def _with_extra(self, batch: Episodes, base: torch.Tensor, target: bool) -> torch.Tensor:
-        extra = self.method.learn_extra(batch, base, target=target)
-        return base if extra is None else torch.cat([base, extra], dim=-1)
 
     def update_targets(self) -> None:
         self.target_agent.load_state_dict(self.agent.state_dict())

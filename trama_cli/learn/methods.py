@@ -8,7 +8,8 @@ one visible name -> constructor map, METHODS ("trama" builds learn/trama_method.
 Hook points (where they are called):
 - `extra_dim`, `rollout_begin`, `rollout_step`: runner, every step; supply `extra` [B, A, E] for the
   agent input and per-step buffer fields (TRAMA: sampled class per agent).
-- `learn_extra`: learner, the same `extra` over a whole batch [B, T+1, A, E] (online and target nets).
+- `learn_extra`: learner, the same `extra` over a whole batch [B, T+1, A, E], or as a table of K vectors
+  and per-slot indices (nets/agent.py IndexedExtra; TRAMA's classes), for the online and target nets.
 - `rl_modules`: extra networks trained by the RL optimiser (and clipped with it).
 - `extra_loss`: learner, added to the TD loss (TRAMA: 0.1 x predictor cross-entropy).
 - `buffer_fields`: extra per-episode / per-step buffer fields (label -1 = none, code sequences ...).
@@ -30,6 +31,7 @@ from torch import nn
 from trama_cli.config import Config
 from trama_cli.errors import UserError
 from trama_cli.learn.episodes import BufferField, Episodes
+from trama_cli.nets.agent import Extra
 from trama_cli.nets.mixers import Mixer, QMixer, QPLEXMixer, VDNMixer
 
 
@@ -87,8 +89,9 @@ class Method:
     def buffer_fields(self) -> dict[str, BufferField]:
         return {}
 
-    def learn_extra(self, batch: Episodes, inputs: torch.Tensor, target: bool) -> torch.Tensor | None:
-        """inputs [B, T+1, A, F] (base agent inputs) -> extra [B, T+1, A, E] or None."""
+    def learn_extra(self, batch: Episodes, inputs: torch.Tensor, target: bool) -> Extra:
+        """inputs [B, T+1, A, F] (base agent inputs) -> extra [B, T+1, A, E], the same as an IndexedExtra
+        (K vectors and which one each slot takes), or None."""
         return None
 
     def extra_loss(

@@ -28,7 +28,7 @@ from trama_cli.config import Config
 from trama_cli.errors import UserError
 from trama_cli.learn.episodes import BufferField, Episodes
 from trama_cli.learn.methods import QMIX, QPLEX, EnvSpec, Method, RolloutContext
-from trama_cli.nets.agent import agent_input_dim
+from trama_cli.nets.agent import IndexedExtra, agent_input_dim
 from trama_cli.nets.trajectory_class import (
     ClassPredictor,
     ClassRepresentation,
@@ -115,12 +115,12 @@ class TramaMethod(Method):
             LABEL_FIELD: BufferField(shape=(), dtype=torch.int16, fill=-1),
         }
 
-    def learn_extra(self, batch: Episodes, inputs: torch.Tensor, target: bool) -> torch.Tensor | None:
+    def learn_extra(self, batch: Episodes, inputs: torch.Tensor, target: bool) -> IndexedExtra:
         classes = recorded_classes(batch)  # [B, T+1, A]
         if target:
             with torch.no_grad():
-                return self.target_class_repr(classes)
-        return self.class_repr(classes)  # [B, T+1, A, E]; TD gradients reach f_g unless frozen
+                return IndexedExtra(self.target_class_repr.table(), classes)
+        return IndexedExtra(self.class_repr.table(), classes)  # TD gradients reach f_g unless frozen
 
     def extra_loss(
         self, batch: Episodes, inputs: torch.Tensor, mask: torch.Tensor

@@ -9,6 +9,8 @@ returned, nothing is cached on the module.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -39,6 +41,19 @@ def build_agent_inputs(
     return torch.cat(parts, dim=-1)
 
 
+@dataclass(frozen=True)
+class IndexedExtra:
+    """An extra agent input that takes one of K vectors: `table` [K, E] and, per slot, the row it uses
+    (`index` [..., A] long). TRAMA's g = f_g(one_hot(k)) is one: fc1 then works on K rows instead of one per
+    (episode, step, agent), and neither the concatenated input nor its gradient is ever built."""
+
+    table: torch.Tensor
+    index: torch.Tensor
+
+
+Extra = torch.Tensor | IndexedExtra | None
+
+
 class RNNAgent(nn.Module):
     """Q_i(tau, .) for every agent, shared parameters; the agent id one-hot in the input tells agents apart."""
 
@@ -54,17 +69,39 @@ class RNNAgent(nn.Module):
     def initial_state(self, n: int, device: torch.device | str = "cpu") -> torch.Tensor:
         return torch.zeros(n, self.hidden_dim, device=device)
 
-    def unroll(self, inputs: torch.Tensor, h0: torch.Tensor, kernel: str = "auto") -> tuple[torch.Tensor, torch.Tensor]:
+    def unroll(
+        self, inputs: torch.Tensor, h0: torch.Tensor, kernel: str = "auto", extra: Extra = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """inputs [B, T, A, F], h0 [B, A, H] -> (q [B, T, A, n_actions], h_T [B, A, H]); `kernel`: see
-        nets/gru_sequence.py."""
-        if inputs.shape[-1] != self.input_dim:
-            raise ValueError(f"agent input has {inputs.shape[-1]} features, expected {self.input_dim}")
+        nets/gru_sequence.py. `extra`: the method's input after F (a tensor [B, T, A, E] or an IndexedExtra),
+        or None when `inputs` already hold all input_dim features."""
         b, t, a, _ = inputs.shape
         # fc1 first (64 < F features to move), then [B, T, A, H] -> [T, B*A, H]: one GRU call for all sequences.
-        x = F.relu(self.fc1(inputs)).transpose(0, 1).reshape(t, b * a, self.hidden_dim)
+        x = F.relu(self._fc1(inputs, extra)).transpose(0, 1).reshape(t, b * a, self.hidden_dim)
         out, h_t = gru_unroll(self.rnn, x, h0.reshape(b * a, self.hidden_dim), kernel)  # [T, B*A, H]
         q = self.fc2(out).view(t, b, a, self.n_actions).transpose(0, 1)
         return q, h_t.reshape(b, a, self.hidden_dim)
+
+    def _fc1(self, inputs: torch.Tensor, extra: Extra) -> torch.Tensor:
+        """fc1 of [inputs, extra] [..., F(+E)] -> [..., H]."""
+        if isinstance(extra, torch.Tensor):
+            inputs = torch.cat([inputs, extra], dim=-1)
+        if not isinstance(extra, IndexedExtra):
+            if inputs.shape[-1] != self.input_dim:
+                raise ValueError(f"agent input has {inputs.shape[-1]} features, expected {self.input_dim}")
+            return self.fc1(inputs)
+        f = inputs.shape[-1]
+        if f + extra.table.shape[-1] != self.input_dim:
+            raise ValueError(
+                f"agent input has {f} + {extra.table.shape[-1]} features, expected {self.input_dim}"
+            )
+        w = self.fc1.weight
+        # fc1(cat(x, table[k])) = x W_x^T + (table W_e^T + b)[k]: the class part is K rows, picked per slot by a
+        # one-hot matmul, whose backward is one [K, N] x [N, H] product (an indexed gather's is a slow scatter).
+        per_row = F.linear(extra.table, w[:, f:], self.fc1.bias)  # [K, H]
+        pick = F.one_hot(extra.index.reshape(-1), per_row.shape[0]).to(per_row.dtype)  # [N, K]
+        pre = torch.addmm(pick @ per_row, inputs.reshape(-1, f), w[:, :f].t())
+        return pre.view(*inputs.shape[:-1], self.hidden_dim)
 
     def step(self, inputs: torch.Tensor, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """One step: inputs [B, A, F], h [B, A, H] -> (q [B, A, n_actions], h' [B, A, H])."""

@@ -137,7 +137,14 @@ class ClassRepresentation(nn.Module):
 
     def forward(self, k: torch.Tensor) -> torch.Tensor:
         """k [...] long in [0, K) -> g [..., out_dim]."""
-        one_hot = F.one_hot(k, self.n_cl).float()
+        return self._represent(F.one_hot(k, self.n_cl).float())
+
+    def table(self) -> torch.Tensor:
+        """g of every class [K, out_dim]: row k = forward(k). The learner feeds a batch's g as this table plus
+        the class indices (nets/agent.py IndexedExtra), so f_g runs on K rows, not on every slot."""
+        return self._represent(torch.eye(self.n_cl))
+
+    def _represent(self, one_hot: torch.Tensor) -> torch.Tensor:
         if self.net is None:
             return one_hot
         g = self.net(one_hot)
