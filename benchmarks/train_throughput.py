@@ -191,8 +191,10 @@ def bench_trama(updates: int) -> None:
 
     for t in (100, 200):
         costs = trama_costs.update_costs(T=t, updates=updates)
-        for case in ("qplex", "trama", "trama_unlabelled"):
+        for case in ("qplex", "trama", "trama_unlabelled", "predictor"):
             row(f"update_{case}_b32_t{t}_a5_interleaved", "ms_per_update", costs[case], "ms")
+        # The floor of the TRAMA ratio: pi_zeta's BPTT alone, against the QPLEX update it is added to.
+        row(f"predictor_alone_b32_t{t}_a5", "ratio_vs_qplex", costs["ratio_predictor_vs_qplex"], "x")
         row(f"update_trama_b32_t{t}_a5", "ratio_vs_qplex", costs["ratio_trama_vs_qplex"], "x")
         row(f"update_trama_unlabelled_b32_t{t}_a5", "ratio_vs_qplex", costs["ratio_unlabelled_vs_qplex"], "x")
     row("update_trama", "target_max_ratio", 1.3, "x")

@@ -129,7 +129,8 @@ def update_costs(T: int = 100, updates: int = 20, batch: int = 32) -> dict[str, 
     learner step (with f_g inputs and 0.1 x pi_zeta's CE) and after_update (VQ-VAE step every 10 episodes,
     i.e. every 10th update). Means over `updates` consecutive updates (a multiple of 10, so VQ-VAE steps are
     counted at their real rate), QPLEX and TRAMA interleaved so load changes hit both alike. "unlabelled" =
-    before the first clustering (no labels: pi_zeta's CE, and its unroll, are skipped)."""
+    before the first clustering (no labels: pi_zeta's CE, and its unroll, are skipped); "predictor" = pi_zeta's
+    forward, CE and backward alone on the same batch."""
     from trama_cli.config import Config
     from trama_cli.learn.episodes import Episodes
     from trama_cli.learn.learner import QLearner
@@ -158,15 +159,30 @@ def update_costs(T: int = 100, updates: int = 20, batch: int = 32) -> dict[str, 
 
     qplex, q_learner = make("qplex")
     trama, t_learner = make("trama")
-    times: dict[str, list[float]] = {"qplex": [], "trama": [], "trama_unlabelled": []}
+    # pi_zeta alone (its unroll, CE, backward) on the same batch: what a TRAMA update adds at the least,
+    # since its BPTT is a second GRU of the agent's size; 1 + predictor/qplex is the ratio's floor.
+    from trama_cli.nets.agent import build_agent_inputs
+
+    last = torch.cat([torch.full_like(data.actions[:, :1], -1), data.actions], dim=1)
+    base = build_agent_inputs(data.obs, last, 11)[:, :-1]
+    predictor = ClassPredictor(base.shape[-1], 4)
+
+    def predictor_step(labels: torch.Tensor) -> None:
+        predictor.zero_grad(set_to_none=True)
+        (0.1 * predictor_loss(predictor(base)[0], labels, data.filled)).backward()
+
+    times: dict[str, list[float]] = {"qplex": [], "trama": [], "trama_unlabelled": [], "predictor": []}
     for i in range(-2, updates):  # two warm-up rounds
         for case in times:
-            labels = torch.randint(0, 4, (batch,), generator=g) if case == "trama" else torch.full((batch,), -1)
+            labelled = case in ("trama", "predictor")
+            labels = torch.randint(0, 4, (batch,), generator=g) if labelled else torch.full((batch,), -1)
             data.fields = {CLASS_FIELD: classes, LABEL_FIELD: labels}
             episode = 10 + i
             t0 = time.perf_counter()
             if case == "qplex":
                 q_learner.update(data, episode)
+            elif case == "predictor":
+                predictor_step(labels)
             else:
                 trama.before_update(data, 0, episode)
                 t_learner.update(data, episode)
@@ -176,6 +192,7 @@ def update_costs(T: int = 100, updates: int = 20, batch: int = 32) -> dict[str, 
     out = {case: 1000 * statistics.fmean(v) for case, v in times.items()}
     out["ratio_trama_vs_qplex"] = out["trama"] / out["qplex"]
     out["ratio_unlabelled_vs_qplex"] = out["trama_unlabelled"] / out["qplex"]
+    out["ratio_predictor_vs_qplex"] = out["predictor"] / out["qplex"]
     return out
 
 
@@ -204,8 +221,9 @@ def main() -> None:
     print(f"trama_costs,vqvae_update_B32_T71_S130,seconds_median,{vqvae_update_cost():.4f},s")
     print(f"trama_costs,predictor_update_B32_T71_A5_F108,seconds_median,{predictor_update_cost():.4f},s")
     costs = update_costs(T=100, updates=args.updates)
-    for case in ("qplex", "trama", "trama_unlabelled"):
+    for case in ("qplex", "trama", "trama_unlabelled", "predictor"):
         print(f"trama_costs,update_{case}_B32_T100_A5,ms_mean,{costs[case]:.2f},ms")
+    print(f"trama_costs,predictor_alone_B32_T100_A5,ratio_vs_qplex,{costs['ratio_predictor_vs_qplex']:.3f},x")
     print(f"trama_costs,update_trama_B32_T100_A5,ratio_vs_qplex,{costs['ratio_trama_vs_qplex']:.3f},x")
     print(f"trama_costs,update_trama_unlabelled_B32_T100_A5,ratio_vs_qplex,{costs['ratio_unlabelled_vs_qplex']:.3f},x")
     print("trama_costs,update_trama,target_max_ratio,1.3,x")

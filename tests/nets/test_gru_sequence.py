@@ -98,15 +98,17 @@ def test_a_stale_build_lock_is_removed_and_a_fresh_one_kept(tmp_path):
     import os
     import time
 
-    build = gru_sequence._build_dir(str(tmp_path))
+    build = gru_sequence._build_dir(str(tmp_path), "AVX2")
     assert build.parent == tmp_path and f"torch{torch.__version__.split('+')[0]}" in build.name
+    # binaries for different SIMD levels never share a folder (a cache shared by different CPUs)
+    assert gru_sequence._build_dir(str(tmp_path), "AVX512") != build
     lock = build / "lock"
     lock.touch()
-    gru_sequence._build_dir(str(tmp_path))
+    gru_sequence._build_dir(str(tmp_path), "AVX2")
     assert lock.exists()  # another process may be building right now
     old = time.time() - gru_sequence.STALE_LOCK_S - 60
     os.utime(lock, (old, old))
-    gru_sequence._build_dir(str(tmp_path))
+    gru_sequence._build_dir(str(tmp_path), "AVX2")
     assert not lock.exists()
 
 
