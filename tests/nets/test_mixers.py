@@ -100,3 +100,25 @@ def test_qplex_attention_regulariser_is_an_option():
     q2, aux2 = without(q, state, onehot, q_max)
     torch.testing.assert_close(q1, q2)
     assert float(aux1.detach()) > 0 and float(aux2) == 0
+
+
+def test_qplex_attention_logits_are_per_head_query_key_products():
+    """Qatten: per head h, query = relu(state W_s) W_q[h], key_a = (agent a's state features) W_k[h], logit =
+    query . key_a. Checked head by head and agent by agent against the contracted form, gradients included."""
+    torch.manual_seed(3)
+    n_agents, unit_dim = 3, 2
+    mixer = QPLEXMixer(n_agents, 12, N_ACTIONS, unit_dim=unit_dim, embed_dim=8, hypernet_embed=16)
+    state = torch.randn(7, 12)
+    _, _, logits = mixer.attention_weights(state)
+    hidden = mixer.query(state).view(7, mixer.n_heads, mixer.hypernet_embed)
+    expected = torch.stack([
+        torch.stack([
+            ((hidden[:, h] @ mixer.query_out[h]) * (state[:, a * unit_dim:(a + 1) * unit_dim] @ mixer.keys[h])).sum(-1)
+            for a in range(n_agents)
+        ], dim=-1)
+        for h in range(mixer.n_heads)
+    ], dim=1)  # [N, H, A]
+    torch.testing.assert_close(logits, expected)
+    grads = [torch.autograd.grad(x.pow(2).sum(), (mixer.query_out, mixer.keys)) for x in (logits, expected)]
+    for a, b in zip(*grads, strict=True):
+        torch.testing.assert_close(a, b)

@@ -141,10 +141,12 @@ class QPLEXMixer(Mixer):
         """state [N, S] -> (w [N, A] > 0, v [N], logits [N, H, A])."""
         n = state.shape[0]
         hidden = self.query(state).view(n, self.n_heads, self.hypernet_embed)  # [N, H, Eh]
-        queries = torch.einsum("nhe,hed->nhd", hidden, self.query_out)  # [N, H, D]
         units = state[:, : self.n_agents * self.unit_dim].reshape(n, self.n_agents, self.unit_dim)  # [N, A, U]
-        keys = torch.einsum("nau,hud->nhad", units, self.keys)  # [N, H, A, D]
-        logits = torch.einsum("nhd,nhad->nha", queries, keys)  # [N, H, A]
+        # logit = query . key with query = hidden W_q, key = units W_k. W_q W_k^T is contracted first (U unit
+        # features < D embedding dims), so neither the queries nor the per-agent keys [N, H, A, D] are built.
+        w_qk = torch.matmul(self.query_out, self.keys.transpose(1, 2))  # [H, Eh, U]
+        qk = torch.einsum("nhe,heu->nhu", hidden, w_qk)  # [N, H, U]
+        logits = torch.einsum("nau,nhu->nha", units, qk)  # [N, H, A]
         weights = torch.softmax(logits / math.sqrt(self.embed_dim), dim=-1).sum(dim=1) + 1e-10  # [N, A]
         return weights, self.v(state).view(n), logits
 
