@@ -28,6 +28,7 @@ from pathlib import Path
 
 import torch
 
+from trama_cli.allocator import keep_freed_memory
 from trama_cli.config import Config
 from trama_cli.learn.buffer import ReplayBuffer
 from trama_cli.learn.episodes import Episodes
@@ -219,7 +220,10 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--trama-updates", type=int, default=20, help="updates timed per TRAMA-ratio case (a multiple of 10: one VQ-VAE step per 10)")
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
+    # As the `trama` command does (trama_cli/allocator.py): updates reuse freed memory. 1 = applied.
+    applied = keep_freed_memory()
     print("benchmark,case,metric,value,unit")
+    row("allocator", "keep_freed_memory", float(applied), "bool")
 
     # 1: the learner's GRU unrolls use the compiled kernel (learner.gru_kernel=auto found it), 0: torch's GRU.
     row("gru_kernel", "compiled", float(kernel_available()), "bool")

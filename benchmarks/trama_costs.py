@@ -19,6 +19,7 @@ from collections.abc import Callable
 
 import torch
 
+from trama_cli.allocator import keep_freed_memory
 from trama_cli.nets.trajectory_class import ClassPredictor, predictor_loss
 from trama_cli.nets.vqvae import StateVQVAE
 from trama_cli.trama.classifier import ClassifierTrainer
@@ -206,7 +207,10 @@ def main() -> None:
     parser.add_argument("--updates", type=int, default=20, help="updates timed per case of the update-time ratio (a multiple of 10)")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
+    # As the `trama` command does (trama_cli/allocator.py): updates reuse freed memory. 1 = applied.
+    applied = keep_freed_memory()
     print(HEADER)
+    print(f"trama_costs,allocator,keep_freed_memory,{float(applied)},bool")
     for case, s in clustering_costs(repeats=args.repeats).items():
         print(f"trama_costs,clustering_M5000_{case},seconds_median,{s:.4f},s")
     print("trama_costs,clustering_M5000,target_max,0.3,s")

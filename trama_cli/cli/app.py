@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from trama_cli.allocator import keep_freed_memory
 from trama_cli.cli import cluster, envs, ood, plot, train
 from trama_cli.cli.common import App
 
@@ -18,6 +19,7 @@ for group in (envs, train, cluster, ood, plot):
 
 
 def main() -> None:
+    keep_freed_memory()  # learner updates reuse freed blocks instead of faulting in fresh pages (allocator.py)
     app()
 
 

@@ -2,8 +2,9 @@
 //
 // Why: ATen's CPU GRU runs each step as a dozen small ops, and autograd records each of them, so at the
 // learner's sizes (N = B*A = 160 rows, H = 64, T ~ 100) dispatch and autograd bookkeeping, not arithmetic,
-// set the cost. Here a forward step is one addmm plus one fused elementwise pass, a backward step one fused
-// pass plus one addmm; the weight gradient is a single matmul over all steps at the end.
+// set the cost. Here a forward step is one matmul plus one fused elementwise pass, a backward step one fused
+// pass plus one addmm; the weight gradient is a single matmul over all steps at the end. The hidden bias is
+// added in the forward's elementwise pass (an addmm would first copy it into every row of each step's output).
 //
 // PyTorch's gate convention (r, z, n; the reset gate applied to the hidden projection, bias included):
 //   r = sigmoid(gi_r + gh_r), z = sigmoid(gi_z + gh_z), n = tanh(gi_n + r * gh_n), h' = (1 - z) n + z h
@@ -20,15 +21,16 @@ namespace {
 
 inline float sigmoid(float v) { return 1.0f / (1.0f + std::exp(-v)); }
 
-// One row of one step: gate pre-activations a (input part, 3H) and b (hidden part, 3H), state h -> out.
-// Restrict-qualified and branch-free so that the compiler vectorises it, exp and tanh included (libmvec).
+// One row of one step: gate pre-activations a (input part, 3H) and b (hidden part h W_hh^T, 3H, its bias c
+// added here), state h -> out. Restrict-qualified and branch-free so that the compiler vectorises it, exp and
+// tanh included (libmvec).
 template <bool SAVE>
-inline void forward_row(const float* __restrict__ a, const float* __restrict__ b, const float* __restrict__ h,
-                        float* __restrict__ out, float* __restrict__ s, int64_t H) {
+inline void forward_row(const float* __restrict__ a, const float* __restrict__ b, const float* __restrict__ c,
+                        const float* __restrict__ h, float* __restrict__ out, float* __restrict__ s, int64_t H) {
   for (int64_t j = 0; j < H; ++j) {
-    const float r = sigmoid(a[j] + b[j]);
-    const float z = sigmoid(a[H + j] + b[H + j]);
-    const float hn = b[2 * H + j];
+    const float r = sigmoid(a[j] + b[j] + c[j]);
+    const float z = sigmoid(a[H + j] + b[H + j] + c[H + j]);
+    const float hn = b[2 * H + j] + c[2 * H + j];
     const float n = std::tanh(a[2 * H + j] + r * hn);
     out[j] = (1.0f - z) * n + z * h[j];
     if (SAVE) {
@@ -73,17 +75,19 @@ std::vector<at::Tensor> gru_forward(const at::Tensor& gi_in, const at::Tensor& h
   TORCH_CHECK(gi_in.scalar_type() == at::kFloat && h0.scalar_type() == at::kFloat, "gru_forward: float32 only");
   const at::Tensor gi = gi_in.contiguous();
   const int64_t T = gi.size(0), N = gi.size(1), H = h0.size(1);
-  TORCH_CHECK(gi.size(2) == 3 * H && h0.size(0) == N, "gru_forward: shape mismatch");
+  TORCH_CHECK(gi.size(2) == 3 * H && h0.size(0) == N && b_hh.numel() == 3 * H, "gru_forward: shape mismatch");
   at::Tensor hs = at::empty({T + 1, N, H}, gi.options());
   hs[0].copy_(h0);
   at::Tensor saved = save ? at::empty({T, N, 4 * H}, gi.options()) : at::empty({0}, gi.options());
   at::Tensor gh = at::empty({N, 3 * H}, gi.options());
   const at::Tensor w_t = w_hh.t();
+  const at::Tensor bias = b_hh.contiguous();
+  const float* c_p = bias.data_ptr<float>();
   float* hs_p = hs.data_ptr<float>();
   const float* gi_p = gi.data_ptr<float>();
   float* sv_p = save ? saved.data_ptr<float>() : nullptr;
   for (int64_t t = 0; t < T; ++t) {
-    at::addmm_out(gh, b_hh, hs[t], w_t);
+    at::mm_out(gh, hs[t], w_t);
     const float* gh_p = gh.data_ptr<float>();
     at::parallel_for(0, N, 16, [&](int64_t begin, int64_t end) {
       for (int64_t i = begin; i < end; ++i) {
@@ -91,9 +95,9 @@ std::vector<at::Tensor> gru_forward(const at::Tensor& gi_in, const at::Tensor& h
         float* out = hs_p + ((t + 1) * N + i) * H;
         const float* a = gi_p + (t * N + i) * 3 * H;
         if (sv_p) {
-          forward_row<true>(a, gh_p + i * 3 * H, h, out, sv_p + (t * N + i) * 4 * H, H);
+          forward_row<true>(a, gh_p + i * 3 * H, c_p, h, out, sv_p + (t * N + i) * 4 * H, H);
         } else {
-          forward_row<false>(a, gh_p + i * 3 * H, h, out, nullptr, H);
+          forward_row<false>(a, gh_p + i * 3 * H, c_p, h, out, nullptr, H);
         }
       }
     });
