@@ -34,7 +34,7 @@ from trama_cli.learn.buffer import ReplayBuffer
 from trama_cli.learn.episodes import Episodes
 from trama_cli.learn.learner import QLearner
 from trama_cli.learn.methods import EnvSpec, build_method
-from trama_cli.nets.agent import RNNAgent, agent_input_dim, build_agent_inputs
+from trama_cli.nets.agent import Extra, RNNAgent, agent_input_dim, build_agent_inputs
 from trama_cli.nets.gru_sequence import kernel_available
 
 PROTOSS = EnvSpec(n_agents=5, n_actions=11, obs_dim=92, state_dim=130, episode_limit=200, unit_dim=8)
@@ -71,9 +71,11 @@ class GRUCellLoopAgent(RNNAgent):
         self.cell.weight_ih, self.cell.weight_hh = self.rnn.weight_ih_l0, self.rnn.weight_hh_l0
         self.cell.bias_ih, self.cell.bias_hh = self.rnn.bias_ih_l0, self.rnn.bias_hh_l0
 
-    def unroll(self, inputs: torch.Tensor, h0: torch.Tensor, kernel: str = "auto") -> tuple[torch.Tensor, torch.Tensor]:
+    def unroll(
+        self, inputs: torch.Tensor, h0: torch.Tensor, kernel: str = "auto", extra: Extra = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         b, t, a, _ = inputs.shape  # `kernel` is ignored: this is the reference being compared against
-        x = torch.relu(self.fc1(inputs))  # [B, T, A, H]
+        x = torch.relu(self._fc1(inputs, extra))  # [B, T, A, H]
         h = h0.reshape(b * a, self.hidden_dim)
         outs = []
         for step in range(t):
