@@ -76,6 +76,19 @@ def test_buffer_state_dict_round_trip_and_sampling_is_seeded(make_config):
     assert len(set(a.slots.tolist())) == 4  # without replacement
 
 
+def test_sampled_batches_come_longest_first(make_config):
+    """The learner's GRU unrolls skip padded steps only for rows still running, so batches are ordered by
+    length, longest first, whatever the random draw."""
+    _, spec, eps, _ = rollout(cfg=make_config("vdn"))
+    buf = ReplayBuffer(10, spec.episode_limit, spec.n_agents, spec.obs_dim, spec.state_dim, spec.n_actions)
+    buf.insert(eps)
+    buf.lengths[:6] = torch.tensor([2, 6, 1, 5, 3, 4], dtype=buf.lengths.dtype)
+    for seed in range(3):
+        batch = buf.sample(6, torch.Generator().manual_seed(seed))
+        assert batch.lengths.tolist() == [6, 5, 4, 3, 2, 1]
+        assert batch.slots.tolist() == [1, 3, 5, 4, 0, 2]
+
+
 def test_buffer_stores_compactly_and_5000_protoss_episodes_fit():
     # Protoss 5v5: obs 92, state 130, 11 actions, T = 200. Allocation is lazy (torch.empty).
     buf = ReplayBuffer(5000, 200, 5, 92, 130, 11, obs_dtype=torch.float16)

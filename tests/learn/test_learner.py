@@ -180,12 +180,13 @@ def test_compiled_gru_kernel_gives_the_same_update_as_torch_gru(method):
     if not kernel_available():
         pytest.skip("the compiled GRU kernel does not build here")
     learner = make_learner(method)
-    batch = make_batch()
-    runs = {}
-    for kernel in ("aten", "cpp"):
-        other = copy.deepcopy(learner)
-        other.cfg = replace(other.cfg, gru_kernel=kernel)
-        runs[kernel] = loss_and_grads(other, batch)
-    assert runs["cpp"][0] == pytest.approx(runs["aten"][0], rel=1e-5)
-    for p_cpp, p_aten in zip(runs["cpp"][1], runs["aten"][1], strict=True):
-        torch.testing.assert_close(p_cpp, p_aten, rtol=1e-4, atol=1e-5)
+    # The kernel skips padded steps (all of them when episodes come longest first, as sampled; some otherwise).
+    for batch in (make_batch(), make_batch(lengths=(1, 4, 2), terminal=(True, False, False))):
+        runs = {}
+        for kernel in ("aten", "cpp"):
+            other = copy.deepcopy(learner)
+            other.cfg = replace(other.cfg, gru_kernel=kernel)
+            runs[kernel] = loss_and_grads(other, batch)
+        assert runs["cpp"][0] == pytest.approx(runs["aten"][0], rel=1e-5)
+        for p_cpp, p_aten in zip(runs["cpp"][1], runs["aten"][1], strict=True):
+            torch.testing.assert_close(p_cpp, p_aten, rtol=1e-4, atol=1e-5)

@@ -71,6 +71,21 @@ def test_indexed_extra_equals_the_concatenated_input(mode, frozen):
         agent.unroll(x[..., :-1], h0, extra=IndexedExtra(rep.table(), k))
 
 
+def test_steps_leave_each_episodes_needed_q_values_alone():
+    """`steps` lets the GRU skip an episode's padding; the Q-values of its needed steps stay the same."""
+    from trama_cli.nets.gru_sequence import kernel_available
+
+    torch.manual_seed(0)
+    agent = RNNAgent(input_dim=6, n_actions=4, hidden_dim=8)
+    x, h0 = torch.randn(3, 7, 2, 6), torch.randn(3, 2, 8)
+    steps = torch.tensor([7, 4, 1])
+    needed = (torch.arange(7)[None, :] < steps[:, None])[..., None, None].float()  # [B, T, 1, 1]
+    q_all, _ = agent.unroll(x, h0)
+    for kernel in ("aten", "cpp") if kernel_available() else ("aten",):
+        q, _ = agent.unroll(x, h0, kernel, steps=steps)
+        torch.testing.assert_close(q * needed, q_all * needed, rtol=1e-5, atol=1e-5)
+
+
 def test_agent_inputs_layout():
     obs = torch.arange(2 * 3 * 2, dtype=torch.float).view(2, 3, 2)  # [B=2, A=3, F=2]
     last = torch.tensor([[-1, 0, 2], [1, 1, 1]])

@@ -40,6 +40,36 @@ def test_kernel_matches_torch_gru_outputs_and_gradients(n, t, i, h):
 
 
 @needs_kernel
+@pytest.mark.parametrize("steps", [[9, 9, 6, 6, 1, 1, 0], [4, 9, 0, 6, 12, 1, 3]], ids=["sorted", "unsorted"])
+def test_kernel_skipping_steps_past_each_row_matches_torch_gru_where_needed(steps):
+    """With `steps`, what a row needs (its first steps outputs) and every gradient of a loss on them are
+    those of the full unroll; past its steps a row holds its last state."""
+    torch.manual_seed(4)
+    t, n, i, h = 9, 7, 5, 8
+    rnn = nn.GRU(i, h)
+    x = torch.randn(t, n, i, requires_grad=True)
+    h0 = torch.randn(n, h, requires_grad=True)
+    steps_t = torch.tensor(steps)
+    needed = (torch.arange(t)[:, None] < steps_t[None, :]).float()[..., None]  # [T, N, 1]
+    w_out = torch.linspace(-1.0, 1.0, h)
+    results = []
+    for kernel, s in (("aten", None), ("cpp", steps_t)):
+        out, _ = gru_unroll(rnn, x, h0, kernel, steps=s)
+        grads = torch.autograd.grad((out * w_out * needed).sum(), [x, h0, *rnn.parameters()])
+        results.append((out, grads))
+    (out_a, grads_a), (out_c, grads_c) = results
+    torch.testing.assert_close(out_c * needed, out_a * needed, rtol=1e-5, atol=1e-5)
+    for name, g_c, g_a in zip(["x", "h0", "w_ih", "w_hh", "b_ih", "b_hh"], grads_c, grads_a, strict=True):
+        scale = g_a.abs().max().clamp(min=1.0)
+        assert float((g_c - g_a).abs().max() / scale) < 1e-5, name
+    if steps == sorted(steps, reverse=True):  # exactly the running rows were computed: the rest held still
+        for row, k in enumerate(steps):
+            last = out_c[k - 1, row] if k > 0 else h0[row]
+            for step in range(k, t):
+                torch.testing.assert_close(out_c[step, row], last)
+
+
+@needs_kernel
 def test_kernel_without_grad_matches_and_final_state_is_last_output():
     torch.manual_seed(1)
     rnn = nn.GRU(6, 8, batch_first=True)

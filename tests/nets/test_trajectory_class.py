@@ -129,6 +129,20 @@ def test_gradient_reaches_f_g_unless_frozen() -> None:
     assert all(p.grad is None for p in frozen.parameters())
 
 
+def test_predictor_steps_leave_each_episodes_needed_logits_alone() -> None:
+    from trama_cli.nets.gru_sequence import kernel_available
+
+    torch.manual_seed(0)
+    net = ClassPredictor(F_IN, K)
+    x = torch.randn(3, 6, 2, F_IN)
+    steps = torch.tensor([2, 6, 0])
+    needed = (torch.arange(6)[None, :] < steps[:, None])[..., None, None].float()
+    full, _ = net(x)
+    for kernel in ("aten", "cpp") if kernel_available() else ("aten",):
+        logits, _ = net(x, kernel=kernel, steps=steps)
+        torch.testing.assert_close(logits * needed, full * needed, rtol=1e-5, atol=1e-5)
+
+
 def test_table_rows_are_the_class_representations() -> None:
     torch.manual_seed(0)
     for rep in (ClassRepresentation(K, dim=32), ClassRepresentation(K, mode="one_hot")):

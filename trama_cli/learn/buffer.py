@@ -94,11 +94,13 @@ class ReplayBuffer:
         return slots
 
     def sample(self, batch_size: int, generator: torch.Generator) -> Episodes:
-        """`batch_size` distinct stored episodes, uniformly, truncated to the longest of them."""
+        """`batch_size` distinct stored episodes, uniformly, truncated to the longest of them and ordered
+        longest first (the learner's GRU unrolls then skip every padded step, nets/gru_sequence.py)."""
         if batch_size > self.size:
             raise ValueError(f"buffer holds {self.size} episodes, cannot sample {batch_size}")
         slots = torch.randperm(self.size, generator=generator)[:batch_size]
-        return self.gather(slots)
+        order = torch.sort(self.lengths[slots], descending=True, stable=True).indices
+        return self.gather(slots[order])
 
     def gather(self, slots: torch.Tensor) -> Episodes:
         lengths = self.lengths[slots].long()

@@ -82,10 +82,12 @@ class QLearner:
         a = batch.actions.shape[2]
         h0 = self.agent.initial_state(b * a).view(b, a, self.agent.hidden_dim)
         extra = self.method.learn_extra(batch, base, target=False)
-        q, _ = self.agent.unroll(base, h0, self.cfg.gru_kernel, extra)  # [B, T+1, A, n]
+        # Slots 0..length of each episode are used (the last one for the bootstrap); the rest is padding.
+        slots = batch.lengths + 1
+        q, _ = self.agent.unroll(base, h0, self.cfg.gru_kernel, extra, slots)  # [B, T+1, A, n]
         with torch.no_grad():
             target_extra = self.method.learn_extra(batch, base, target=True)
-            q_target, _ = self.target_agent.unroll(base, h0, self.cfg.gru_kernel, target_extra)
+            q_target, _ = self.target_agent.unroll(base, h0, self.cfg.gru_kernel, target_extra, slots)
 
         mask = batch.filled  # [B, T]
         # Padded slots have no available action; let them "have" no-op so no -1e7 values leak into sums.

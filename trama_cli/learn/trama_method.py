@@ -130,7 +130,8 @@ class TramaMethod(Method):
             # No label yet (before the first clustering): the CE is zero, so skip pi_zeta's unroll.
             self._last_predictor_loss = 0.0
             return None, {}
-        logits, _ = self.predictor(inputs[:, :-1], kernel=self.cfg.learner.gru_kernel)  # [B, T, A, K]: one prediction per transition
+        # [B, T, A, K]: one prediction per transition; only an episode's own transitions are needed.
+        logits, _ = self.predictor(inputs[:, :-1], kernel=self.cfg.learner.gru_kernel, steps=batch.lengths)
         logits = mask_inactive_classes(logits, self.n_cl)
         ce = predictor_loss(logits, labels, mask, reduction=self.tc.predictor_loss_reduction)
         self._last_predictor_loss = float(ce.detach())

@@ -70,15 +70,23 @@ class RNNAgent(nn.Module):
         return torch.zeros(n, self.hidden_dim, device=device)
 
     def unroll(
-        self, inputs: torch.Tensor, h0: torch.Tensor, kernel: str = "auto", extra: Extra = None
+        self,
+        inputs: torch.Tensor,
+        h0: torch.Tensor,
+        kernel: str = "auto",
+        extra: Extra = None,
+        steps: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """inputs [B, T, A, F], h0 [B, A, H] -> (q [B, T, A, n_actions], h_T [B, A, H]); `kernel`: see
         nets/gru_sequence.py. `extra`: the method's input after F (a tensor [B, T, A, E] or an IndexedExtra),
-        or None when `inputs` already hold all input_dim features."""
+        or None when `inputs` already hold all input_dim features. `steps` [B]: how many leading steps of
+        each episode are needed (q past them, and h_T, are then unspecified; episodes longest first skip
+        the most work)."""
         b, t, a, _ = inputs.shape
         # fc1 first (64 < F features to move), then [B, T, A, H] -> [T, B*A, H]: one GRU call for all sequences.
         x = F.relu(self._fc1(inputs, extra)).transpose(0, 1).reshape(t, b * a, self.hidden_dim)
-        out, h_t = gru_unroll(self.rnn, x, h0.reshape(b * a, self.hidden_dim), kernel)  # [T, B*A, H]
+        row_steps = None if steps is None else steps.repeat_interleave(a)  # rows are episode-major: b * A + agent
+        out, h_t = gru_unroll(self.rnn, x, h0.reshape(b * a, self.hidden_dim), kernel, row_steps)  # [T, B*A, H]
         q = self.fc2(out).view(t, b, a, self.n_actions).transpose(0, 1)
         return q, h_t.reshape(b, a, self.hidden_dim)
 

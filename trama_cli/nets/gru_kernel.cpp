@@ -66,11 +66,27 @@ inline void backward_row(const float* __restrict__ s, const float* __restrict__ 
   }
 }
 
+// Rows computed at each step: active [T] int64, non-increasing (the learner sorts episodes longest first, so
+// the rows still inside their episode are a prefix), or empty for all N. A row past its count keeps its state
+// (h' = h) and gets no gate gradients, so padded steps cost a copy instead of a matmul row and a gate pass.
+std::vector<int64_t> step_rows(const at::Tensor& active, int64_t T, int64_t N) {
+  std::vector<int64_t> rows(T, N);
+  if (active.numel() == 0) return rows;
+  TORCH_CHECK(active.numel() == T && active.scalar_type() == at::kLong, "gru: active must be int64 [T]");
+  const at::Tensor a = active.contiguous();
+  const int64_t* p = a.data_ptr<int64_t>();
+  for (int64_t t = 0; t < T; ++t) {
+    TORCH_CHECK(p[t] >= 0 && p[t] <= N && (t == 0 || p[t] <= p[t - 1]), "gru: active must be non-increasing in [0, N]");
+    rows[t] = p[t];
+  }
+  return rows;
+}
+
 // Time-major throughout, so that each step's rows are contiguous (batch-first rows T steps apart cost a
 // cache and TLB miss each). gi [T, N, 3H], h0 [N, H], w_hh [3H, H], b_hh [3H] -> (hs [T + 1, N, H] with
-// hs[0] = h0, saved [T, N, 4H] = (r, z, n, gh_n) per step, empty unless `save`).
+// hs[0] = h0, saved [T, N, 4H] = (r, z, n, gh_n) per step for the active rows, empty unless `save`).
 std::vector<at::Tensor> gru_forward(const at::Tensor& gi_in, const at::Tensor& h0, const at::Tensor& w_hh,
-                                    const at::Tensor& b_hh, bool save) {
+                                    const at::Tensor& b_hh, bool save, const at::Tensor& active) {
   TORCH_CHECK(gi_in.dim() == 3 && h0.dim() == 2, "gru_forward: gi [T, N, 3H], h0 [N, H]");
   TORCH_CHECK(gi_in.scalar_type() == at::kFloat && h0.scalar_type() == at::kFloat, "gru_forward: float32 only");
   const at::Tensor gi = gi_in.contiguous();
@@ -86,10 +102,15 @@ std::vector<at::Tensor> gru_forward(const at::Tensor& gi_in, const at::Tensor& h
   float* hs_p = hs.data_ptr<float>();
   const float* gi_p = gi.data_ptr<float>();
   float* sv_p = save ? saved.data_ptr<float>() : nullptr;
+  const std::vector<int64_t> rows = step_rows(active, T, N);
   for (int64_t t = 0; t < T; ++t) {
-    at::mm_out(gh, hs[t], w_t);
+    const int64_t n = rows[t];
+    if (n < N) hs[t + 1].narrow(0, n, N - n).copy_(hs[t].narrow(0, n, N - n));
+    if (n == 0) continue;
+    at::Tensor gh_n = gh.narrow(0, 0, n);
+    at::mm_out(gh_n, hs[t].narrow(0, 0, n), w_t);
     const float* gh_p = gh.data_ptr<float>();
-    at::parallel_for(0, N, 16, [&](int64_t begin, int64_t end) {
+    at::parallel_for(0, n, 16, [&](int64_t begin, int64_t end) {
       for (int64_t i = begin; i < end; ++i) {
         const float* h = hs_p + (t * N + i) * H;
         float* out = hs_p + ((t + 1) * N + i) * H;
@@ -105,10 +126,10 @@ std::vector<at::Tensor> gru_forward(const at::Tensor& gi_in, const at::Tensor& h
   return {hs, saved};
 }
 
-// Gradients of the forward above. d_hs [T + 1, N, H]: loss gradient w.r.t. hs. Returns
+// Gradients of the forward above (the same `active`). d_hs [T + 1, N, H]: loss gradient w.r.t. hs. Returns
 // (d_gi [T, N, 3H], d_h0 [N, H], d_w_hh [3H, H], d_b_hh [3H]).
 std::vector<at::Tensor> gru_backward(const at::Tensor& d_hs_in, const at::Tensor& hs, const at::Tensor& saved,
-                                     const at::Tensor& w_hh) {
+                                     const at::Tensor& w_hh, const at::Tensor& active) {
   const at::Tensor d_hs = d_hs_in.contiguous();
   const int64_t T = d_hs.size(0) - 1, N = d_hs.size(1), H = d_hs.size(2);
   at::Tensor d_gi = at::empty({T, N, 3 * H}, d_hs.options());
@@ -125,17 +146,26 @@ std::vector<at::Tensor> gru_backward(const at::Tensor& d_hs_in, const at::Tensor
   float* dgi_p = d_gi.data_ptr<float>();
   float* dghn_p = d_gh_n.data_ptr<float>();
   float* dght_p = d_gh_t.data_ptr<float>();
+  const std::vector<int64_t> rows = step_rows(active, T, N);
   for (int64_t t = T - 1; t >= 0; --t) {
+    const int64_t n = rows[t];
     const float* dh_p = dh.data_ptr<float>();
     float* direct_p = direct.data_ptr<float>();
-    at::parallel_for(0, N, 16, [&](int64_t begin, int64_t end) {
+    if (n < N) {  // rows past their episode carried their state, so their gradient passes straight through
+      d_gi[t].narrow(0, n, N - n).zero_();
+      d_gh_n[t].narrow(0, n, N - n).zero_();
+      dh.narrow(0, n, N - n).add_(d_hs[t + 1].narrow(0, n, N - n));
+    }
+    if (n == 0) continue;
+    at::parallel_for(0, n, 16, [&](int64_t begin, int64_t end) {
       for (int64_t i = begin; i < end; ++i) {
         backward_row(sv + (t * N + i) * 4 * H, hs_p + (t * N + i) * H, g_out + ((t + 1) * N + i) * H, dh_p + i * H,
                      dgi_p + (t * N + i) * 3 * H, dght_p + i * 3 * H, dghn_p + (t * N + i) * H, direct_p + i * H, H);
       }
     });
     // Gradient w.r.t. hs[t]: the direct path plus the path through the hidden projection.
-    at::addmm_out(dh, direct, d_gh_t, w_hh);
+    at::Tensor dh_n = dh.narrow(0, 0, n);
+    at::addmm_out(dh_n, direct.narrow(0, 0, n), d_gh_t.narrow(0, 0, n), w_hh);
   }
   dh.add_(d_hs[0]);
   const at::Tensor h_flat = hs.narrow(0, 0, T).view({T * N, H});
@@ -149,8 +179,8 @@ std::vector<at::Tensor> gru_backward(const at::Tensor& d_hs_in, const at::Tensor
 }  // namespace
 
 TORCH_LIBRARY(trama_gru, m) {
-  m.def("forward(Tensor gi, Tensor h0, Tensor w_hh, Tensor b_hh, bool save) -> Tensor[]");
-  m.def("backward(Tensor d_hs, Tensor hs, Tensor saved, Tensor w_hh) -> Tensor[]");
+  m.def("forward(Tensor gi, Tensor h0, Tensor w_hh, Tensor b_hh, bool save, Tensor active) -> Tensor[]");
+  m.def("backward(Tensor d_hs, Tensor hs, Tensor saved, Tensor w_hh, Tensor active) -> Tensor[]");
 }
 
 TORCH_LIBRARY_IMPL(trama_gru, CPU, m) {

@@ -93,16 +93,16 @@ def kernel_available() -> bool:
 
 class _GRUSequence(torch.autograd.Function):
     @staticmethod
-    def forward(ctx, gi, h0, w_hh, b_hh):  # noqa: ANN001, ANN205
-        hs, saved = torch.ops.trama_gru.forward(gi, h0, w_hh, b_hh, True)
-        ctx.save_for_backward(hs, saved, w_hh)
+    def forward(ctx, gi, h0, w_hh, b_hh, active):  # noqa: ANN001, ANN205
+        hs, saved = torch.ops.trama_gru.forward(gi, h0, w_hh, b_hh, True, active)
+        ctx.save_for_backward(hs, saved, w_hh, active)
         return hs
 
     @staticmethod
     def backward(ctx, d_hs):  # noqa: ANN001, ANN205
-        hs, saved, w_hh = ctx.saved_tensors
-        d_gi, d_h0, d_w_hh, d_b_hh = torch.ops.trama_gru.backward(d_hs, hs, saved, w_hh)
-        return d_gi, d_h0, d_w_hh, d_b_hh
+        hs, saved, w_hh, active = ctx.saved_tensors
+        d_gi, d_h0, d_w_hh, d_b_hh = torch.ops.trama_gru.backward(d_hs, hs, saved, w_hh, active)
+        return d_gi, d_h0, d_w_hh, d_b_hh, None
 
 
 def resolved_kernel(kernel: str) -> str:
@@ -127,11 +127,28 @@ def _use_kernel(rnn: nn.GRU, x: torch.Tensor, kernel: str) -> bool:
     return resolved_kernel(kernel) == "cpp"
 
 
-def gru_unroll(rnn: nn.GRU, x: torch.Tensor, h0: torch.Tensor, kernel: str = "auto") -> tuple[torch.Tensor, torch.Tensor]:
+def active_rows(steps: torch.Tensor, t: int) -> torch.Tensor:
+    """steps [N] long (how many leading time steps of each row matter) -> [T] long: at each step, the number
+    of leading rows that covers every row still inside its steps. Non-increasing; with rows sorted longest
+    first, exactly the rows still running."""
+    n = steps.shape[0]
+    running = steps[None, :] > torch.arange(t, device=steps.device)[:, None]  # [T, N]
+    if n == 0:
+        return steps.new_zeros(t)
+    return (running * torch.arange(1, n + 1, device=steps.device)).amax(dim=1)
+
+
+def gru_unroll(
+    rnn: nn.GRU, x: torch.Tensor, h0: torch.Tensor, kernel: str = "auto", steps: torch.Tensor | None = None
+) -> tuple[torch.Tensor, torch.Tensor]:
     """The one-layer `rnn`'s cell over time-major x [T, N, I] from h0 [N, H] -> (out [T, N, H], h_T [N, H]).
 
     Time-major whatever rnn.batch_first says (only its weights are used): callers build [T, N, .] rows
-    directly, and the kernel's outputs come back contiguous, with no layout round trip."""
+    directly, and the kernel's outputs come back contiguous, with no layout round trip.
+    `steps` [N] (optional): how many leading time steps of each row are needed (an episode's, not its
+    padding). Outputs past a row's steps, and its h_T, are then unspecified; the needed outputs and every
+    gradient of a loss on them are unchanged. The compiled kernel computes at each step only the leading
+    rows up to the last one still needed, so rows sorted longest first skip all the padding."""
     if rnn.num_layers != 1 or rnn.bidirectional or not rnn.bias:
         raise ValueError("gru_unroll supports one-layer, unidirectional GRUs with biases")
     weights = (rnn.weight_ih_l0, rnn.weight_hh_l0, rnn.bias_ih_l0, rnn.bias_hh_l0)
@@ -139,10 +156,11 @@ def gru_unroll(rnn: nn.GRU, x: torch.Tensor, h0: torch.Tensor, kernel: str = "au
         out, h_t = torch.gru(x, h0[None], weights, True, 1, 0.0, rnn.training, False, False)
         return out, h_t[0]
     gi = F.linear(x, rnn.weight_ih_l0, rnn.bias_ih_l0)  # [T, N, 3H]: all input projections in one matmul
+    active = torch.empty(0, dtype=torch.long) if steps is None else active_rows(steps.long().cpu(), x.shape[0])
     if torch.is_grad_enabled() and any(t.requires_grad for t in (gi, h0, rnn.weight_hh_l0, rnn.bias_hh_l0)):
-        hs = _GRUSequence.apply(gi, h0.contiguous(), rnn.weight_hh_l0, rnn.bias_hh_l0)
+        hs = _GRUSequence.apply(gi, h0.contiguous(), rnn.weight_hh_l0, rnn.bias_hh_l0, active)
     else:
-        hs, _ = torch.ops.trama_gru.forward(gi, h0.contiguous(), rnn.weight_hh_l0, rnn.bias_hh_l0, False)
+        hs, _ = torch.ops.trama_gru.forward(gi, h0.contiguous(), rnn.weight_hh_l0, rnn.bias_hh_l0, False, active)
     return hs[1:], hs[-1]
 
 

@@ -38,15 +38,21 @@ class ClassPredictor(nn.Module):
             raise ValueError(f"hidden state must be [{B}, {A}, {self.hidden_dim}] (got {tuple(h.shape)})")
 
     def forward(
-        self, x: torch.Tensor, h0: torch.Tensor | None = None, kernel: str = "auto"
+        self,
+        x: torch.Tensor,
+        h0: torch.Tensor | None = None,
+        kernel: str = "auto",
+        steps: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Unroll over a whole batch in one GRU call: x [B, T, A, F], h0 [B, A, H] (None = zeros)
-        -> logits [B, T, A, K], h_T [B, A, H]. `kernel`: see nets/gru_sequence.py."""
+        -> logits [B, T, A, K], h_T [B, A, H]. `kernel`: see nets/gru_sequence.py; `steps` [B]: how many
+        leading steps of each episode are needed (logits past them, and h_T, are then unspecified)."""
         self._check(x, h0, 4)
         B, T, A, _ = x.shape
         seq = F.relu(self.fc_in(x)).transpose(0, 1).reshape(T, B * A, self.hidden_dim)  # [T, B*A, H]
         h = seq.new_zeros(B * A, self.hidden_dim) if h0 is None else h0.reshape(B * A, self.hidden_dim)
-        out, h_T = gru_unroll(self.gru, seq, h, kernel)  # [T, B*A, H], [B*A, H]
+        row_steps = None if steps is None else steps.repeat_interleave(A)
+        out, h_T = gru_unroll(self.gru, seq, h, kernel, row_steps)  # [T, B*A, H], [B*A, H]
         logits = self.fc_out(out).view(T, B, A, self.n_cl).transpose(0, 1)  # [B, T, A, K]
         return logits, h_T.reshape(B, A, self.hidden_dim)
 
