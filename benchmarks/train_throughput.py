@@ -6,8 +6,10 @@ Cases
   (the compiled kernel where it builds; the `gru_kernel` row says), plus QMIX on torch's GRU and the
   GRUCell-loop reference at T = 100;
 - one GRU unroll, forward + backward, at [160 rows, 101 steps, 64]: compiled kernel vs torch's GRU;
+- a QPLEX update on a batch filled like real ones (~61%): GRU unrolls skipping padding vs every slot;
 - TRAMA vs QPLEX update (ms, mean of --trama-updates interleaved updates, VQ-VAE steps at their real rate;
-  "unlabelled" = before the first clustering) and their ratio (target <= 1.3x), clustering at M = 5000
+  "unlabelled" = before the first clustering; pi_zeta's unroll and backward alone, the ratio's floor) and
+  their ratio (target <= 1.3x), clustering at M = 5000
   (target <= 0.3 s) and classifier training per call (target <= 2 s), from benchmarks/trama_costs.py;
 - replay buffer bytes for 5000 protoss 5v5 episodes at T = 200 (float16 and float32 obs/state);
 - float16 storage error measured on real simulator observations/states and its effect on Q-values;
@@ -130,6 +132,43 @@ def bench_gru(repeats: int, t: int = 101, n: int = 160, h: int = 64) -> None:
         row(f"gru_unroll_fwd_bwd_n{n}_t{t}_h{h}_{k}", "ms", 1000 * statistics.median(v), "ms")
 
 
+def bench_padding(repeats: int, t: int = 100) -> None:
+    """A QPLEX update on a batch filled like real ones (lengths 30-100, ~61% of slots real, longest first as
+    sampled): the GRU unrolls skipping each episode's padding (the default) vs computing every slot. Interleaved,
+    medians, one learner; the skip is switched off by withholding the agent's `steps`."""
+    import trama_cli.nets.agent as agent_module
+
+    batch = synthetic_batch(32, t, PROTOSS)
+    g = torch.Generator().manual_seed(1)
+    lengths = torch.sort(torch.randint(30, t + 1, (32,), generator=g), descending=True).values
+    lengths[0] = t
+    steps = torch.arange(t)
+    batch.lengths, batch.filled = lengths, steps[None] < lengths[:, None]
+    batch.terminated = steps[None] == (lengths - 1)[:, None]
+    learner = make_learner("qplex")
+    skipping = agent_module.gru_unroll
+
+    def every_slot(rnn, x, h0, kernel="auto", steps=None):  # noqa: ANN001, ANN202
+        return skipping(rnn, x, h0, kernel, None)
+
+    times: dict[str, list[float]] = {"skip_padding": [], "every_slot": []}
+    try:
+        for i in range(repeats + 2):
+            for case, unroll in (("skip_padding", skipping), ("every_slot", every_slot)):
+                agent_module.gru_unroll = unroll
+                t0 = time.perf_counter()
+                learner.update(batch, 0)
+                if i >= 2:
+                    times[case].append(time.perf_counter() - t0)
+    finally:
+        agent_module.gru_unroll = skipping
+    fill = float(batch.filled.float().mean())
+    for case, v in times.items():
+        row(f"update_qplex_b32_t{t}_fill{round(100 * fill)}_{case}", "ms_per_update", 1000 * statistics.median(v), "ms")
+    ratio = statistics.median(times["skip_padding"]) / statistics.median(times["every_slot"])
+    row(f"update_qplex_b32_t{t}_fill{round(100 * fill)}", "ratio_skip_vs_every_slot", ratio, "x")
+
+
 def bench_buffer() -> None:
     for dtype in (torch.float16, torch.float32):
         buf = ReplayBuffer(5000, 200, 5, 92, 130, 11, obs_dtype=dtype)
@@ -244,6 +283,7 @@ def main(argv: list[str] | None = None) -> None:
             row("update_qmix_vs_grucell_loop_b32_t100_a5", "ratio", ratio, "x")
             row("update_qmix_vs_grucell_loop_b32_t100_a5", "target_ratio_60_over_95", 60 / 95, "x")
     bench_gru(args.repeats)
+    bench_padding(args.repeats)
     if not args.skip_trama:
         bench_trama(args.trama_updates)
     bench_buffer()
