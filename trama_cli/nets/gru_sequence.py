@@ -4,7 +4,7 @@ Why: the learner unrolls GRUs over [B*A, T] = [160, ~100] rows every update, and
 little memory bandwidth ATen's GRU pays, per step, a dozen ops that each stream their operands through
 memory, plus as many autograd nodes. `gru_kernel.cpp` does a forward step as one addmm plus one fused,
 vectorised pass, a backward step likewise (benchmarks/train_throughput.py, 2 threads: forward+backward
-at [101 steps, 160 rows, 64] 26 vs 42 ms; a whole QMIX update ~25% faster). It is built on first use with torch's JIT extension
+at [101 steps, 160 rows, 64] 26 vs 44 ms; a whole QMIX update 65 vs 87 ms). It is built on first use with torch's JIT extension
 loader (g++ and ninja, ~15 s once; cached under TORCH_EXTENSIONS_DIR, ~/.cache/torch_extensions by
 default, one folder per Python and torch version). Where it cannot be built, or the tensors are not
 float32 on the CPU, `nn.GRU` runs instead: the same maths, equal up to float rounding.
