@@ -1,10 +1,12 @@
 """Keep freed memory in the process for reuse instead of handing it back to the OS (glibc malloc).
 
 Why: a learner update allocates and frees tens of MB of activations and gradients (GRU states, saved gates,
-their gradients). glibc serves large blocks with fresh mmaps and trims the heap's free top, so each update
-touches new pages again: ~11,000 page faults per TRAMA update on the benchmark batch, ~8% of its time
-(~350 and ~3% for QPLEX). Fixed mmap and trim thresholds keep those blocks in the heap; the cost is that
-the process keeps its high-water mark of memory, which a training run reaches anyway.
+their gradients). glibc serves large blocks with fresh mmaps and trims the heap's free top, so updates
+touch new pages again: up to ~10,000 page faults per update of the benchmark batch (it varies from run to
+run), ~10% of an update's time for QPLEX and TRAMA alike; a 20k-step training run took 0.8-1.4 million
+faults, 0.09 million with this. Fixed mmap and trim thresholds keep those blocks in the heap; the cost is
+that the process keeps its high-water mark of memory, which a training run reaches anyway (peak RSS of that
+run: 610 MB either way).
 
 The `trama` console script applies this at start (cli/app.py main) and so do the benchmarks; importing
 trama_cli as a library changes nothing. TRAMA_KEEP_FREED_MEMORY=0 turns it off.

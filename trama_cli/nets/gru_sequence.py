@@ -32,7 +32,8 @@ from trama_cli.errors import UserError
 KERNELS = ("auto", "cpp", "aten")
 _SOURCE = Path(__file__).with_name("gru_kernel.cpp")
 STALE_LOCK_S = 600.0  # a build takes ~15 s on 2 cores
-# By torch's CPU capability. AVX-512 over AVX2: GRU forward+backward ~20% faster on this project's machines.
+# By torch's CPU capability. AVX-512 over AVX2 on this project's machines: GRU forward+backward ~15-20% faster
+# (alternating runs; the machines are noisy).
 SIMD_FLAGS = {
     "AVX2": ["-mavx2", "-mfma"],
     "AVX512": ["-mavx512f", "-mavx512dq", "-mavx512vl", "-mavx512bw", "-mfma", "-mprefer-vector-width=512"],
