@@ -124,6 +124,13 @@ def test_kernel_choice_is_checked():
     assert out.dtype == torch.float64
 
 
+def test_builds_are_cached_under_torch_extensions_dir_when_set(tmp_path, monkeypatch):
+    monkeypatch.setenv("TORCH_EXTENSIONS_DIR", str(tmp_path))
+    assert gru_sequence.build_root() == str(tmp_path)
+    monkeypatch.delenv("TORCH_EXTENSIONS_DIR")
+    assert gru_sequence.build_root().endswith("torch_extensions")
+
+
 def test_a_stale_build_lock_is_removed_and_a_fresh_one_kept(tmp_path):
     import os
     import time

@@ -55,7 +55,7 @@ def _build() -> bool:
             os.environ["PATH"] = scripts + os.pathsep + os.environ.get("PATH", "")
         # -ffast-math lets gcc vectorise exp/tanh through glibc's libmvec, at the widest SIMD torch found here.
         simd = torch.backends.cpu.get_cpu_capability()
-        build = _build_dir(cpp_extension.get_default_build_root(), simd)
+        build = _build_dir(build_root(), simd)
         cpp_extension.load(
             name="trama_gru_kernel",
             sources=[str(_SOURCE)],
@@ -71,6 +71,14 @@ def _build() -> bool:
         _state["error"] = f"{type(exc).__name__}: {str(exc).strip().splitlines()[-1] if str(exc).strip() else ''}"
         log.warning("the compiled GRU kernel is unavailable (%s); using torch's GRU", _state["error"])
     return bool(_state["ok"])
+
+
+def build_root() -> str:
+    """Where kernel builds are cached: TORCH_EXTENSIONS_DIR when set (as torch's own loader does; its
+    get_default_build_root ignores it), else torch's per-user cache folder."""
+    from torch.utils import cpp_extension
+
+    return os.environ.get("TORCH_EXTENSIONS_DIR") or cpp_extension.get_default_build_root()
 
 
 def _build_dir(root: str, simd: str) -> Path:
