@@ -8,7 +8,9 @@
 //
 // PyTorch's gate convention (r, z, n; the reset gate applied to the hidden projection, bias included):
 //   r = sigmoid(gi_r + gh_r), z = sigmoid(gi_z + gh_z), n = tanh(gi_n + r * gh_n), h' = (1 - z) n + z h
-// with gi = x W_ih^T + b_ih precomputed by the caller for all steps and gh = h W_hh^T + b_hh.
+// with gi = x W_ih^T precomputed by the caller for all steps (b_ih is added here: a matmul with a bias first
+// copies the bias into every row of its [T*N, 3H] output, a pass over memory as long as the product's) and
+// gh = h W_hh^T + b_hh.
 
 #include <ATen/ATen.h>
 #include <ATen/Parallel.h>
@@ -21,17 +23,18 @@ namespace {
 
 inline float sigmoid(float v) { return 1.0f / (1.0f + std::exp(-v)); }
 
-// One row of one step: gate pre-activations a (input part, 3H) and b (hidden part h W_hh^T, 3H, its bias c
-// added here), state h -> out. Restrict-qualified and branch-free so that the compiler vectorises it, exp and
-// tanh included (libmvec).
+// One row of one step: gate pre-activations a (input part x W_ih^T, 3H, its bias e added here) and b (hidden
+// part h W_hh^T, 3H, its bias c added here), state h -> out. Restrict-qualified and branch-free so that the
+// compiler vectorises it, exp and tanh included (libmvec).
 template <bool SAVE>
-inline void forward_row(const float* __restrict__ a, const float* __restrict__ b, const float* __restrict__ c,
-                        const float* __restrict__ h, float* __restrict__ out, float* __restrict__ s, int64_t H) {
+inline void forward_row(const float* __restrict__ a, const float* __restrict__ e, const float* __restrict__ b,
+                        const float* __restrict__ c, const float* __restrict__ h, float* __restrict__ out,
+                        float* __restrict__ s, int64_t H) {
   for (int64_t j = 0; j < H; ++j) {
-    const float r = sigmoid(a[j] + b[j] + c[j]);
-    const float z = sigmoid(a[H + j] + b[H + j] + c[H + j]);
+    const float r = sigmoid(a[j] + e[j] + b[j] + c[j]);
+    const float z = sigmoid(a[H + j] + e[H + j] + b[H + j] + c[H + j]);
     const float hn = b[2 * H + j] + c[2 * H + j];
-    const float n = std::tanh(a[2 * H + j] + r * hn);
+    const float n = std::tanh(a[2 * H + j] + e[2 * H + j] + r * hn);
     out[j] = (1.0f - z) * n + z * h[j];
     if (SAVE) {
       s[j] = r;
@@ -83,22 +86,25 @@ std::vector<int64_t> step_rows(const at::Tensor& active, int64_t T, int64_t N) {
 }
 
 // Time-major throughout, so that each step's rows are contiguous (batch-first rows T steps apart cost a
-// cache and TLB miss each). gi [T, N, 3H], h0 [N, H], w_hh [3H, H], b_hh [3H] -> (hs [T + 1, N, H] with
+// cache and TLB miss each). gi [T, N, 3H], h0 [N, H], w_hh [3H, H], b_ih, b_hh [3H] -> (hs [T + 1, N, H] with
 // hs[0] = h0, saved [T, N, 4H] = (r, z, n, gh_n) per step for the active rows, empty unless `save`).
 std::vector<at::Tensor> gru_forward(const at::Tensor& gi_in, const at::Tensor& h0, const at::Tensor& w_hh,
-                                    const at::Tensor& b_hh, bool save, const at::Tensor& active) {
+                                    const at::Tensor& b_ih, const at::Tensor& b_hh, bool save,
+                                    const at::Tensor& active) {
   TORCH_CHECK(gi_in.dim() == 3 && h0.dim() == 2, "gru_forward: gi [T, N, 3H], h0 [N, H]");
   TORCH_CHECK(gi_in.scalar_type() == at::kFloat && h0.scalar_type() == at::kFloat, "gru_forward: float32 only");
   const at::Tensor gi = gi_in.contiguous();
   const int64_t T = gi.size(0), N = gi.size(1), H = h0.size(1);
-  TORCH_CHECK(gi.size(2) == 3 * H && h0.size(0) == N && b_hh.numel() == 3 * H, "gru_forward: shape mismatch");
+  TORCH_CHECK(gi.size(2) == 3 * H && h0.size(0) == N && b_ih.numel() == 3 * H && b_hh.numel() == 3 * H,
+              "gru_forward: shape mismatch");
   at::Tensor hs = at::empty({T + 1, N, H}, gi.options());
   hs[0].copy_(h0);
   at::Tensor saved = save ? at::empty({T, N, 4 * H}, gi.options()) : at::empty({0}, gi.options());
   at::Tensor gh = at::empty({N, 3 * H}, gi.options());
   const at::Tensor w_t = w_hh.t();
-  const at::Tensor bias = b_hh.contiguous();
-  const float* c_p = bias.data_ptr<float>();
+  const at::Tensor bias_i = b_ih.contiguous(), bias_h = b_hh.contiguous();
+  const float* e_p = bias_i.data_ptr<float>();
+  const float* c_p = bias_h.data_ptr<float>();
   float* hs_p = hs.data_ptr<float>();
   const float* gi_p = gi.data_ptr<float>();
   float* sv_p = save ? saved.data_ptr<float>() : nullptr;
@@ -116,9 +122,9 @@ std::vector<at::Tensor> gru_forward(const at::Tensor& gi_in, const at::Tensor& h
         float* out = hs_p + ((t + 1) * N + i) * H;
         const float* a = gi_p + (t * N + i) * 3 * H;
         if (sv_p) {
-          forward_row<true>(a, gh_p + i * 3 * H, c_p, h, out, sv_p + (t * N + i) * 4 * H, H);
+          forward_row<true>(a, e_p, gh_p + i * 3 * H, c_p, h, out, sv_p + (t * N + i) * 4 * H, H);
         } else {
-          forward_row<false>(a, gh_p + i * 3 * H, c_p, h, out, nullptr, H);
+          forward_row<false>(a, e_p, gh_p + i * 3 * H, c_p, h, out, nullptr, H);
         }
       }
     });
@@ -127,7 +133,7 @@ std::vector<at::Tensor> gru_forward(const at::Tensor& gi_in, const at::Tensor& h
 }
 
 // Gradients of the forward above (the same `active`). d_hs [T + 1, N, H]: loss gradient w.r.t. hs. Returns
-// (d_gi [T, N, 3H], d_h0 [N, H], d_w_hh [3H, H], d_b_hh [3H]).
+// (d_gi [T, N, 3H], d_h0 [N, H], d_w_hh [3H, H], d_b_ih [3H], d_b_hh [3H]).
 std::vector<at::Tensor> gru_backward(const at::Tensor& d_hs_in, const at::Tensor& hs, const at::Tensor& saved,
                                      const at::Tensor& w_hh, const at::Tensor& active) {
   const at::Tensor d_hs = d_hs_in.contiguous();
@@ -172,14 +178,16 @@ std::vector<at::Tensor> gru_backward(const at::Tensor& d_hs_in, const at::Tensor
   const at::Tensor rz = d_gi.view({T * N, 3 * H}).narrow(1, 0, 2 * H);  // strided rows: BLAS reads them in place
   const at::Tensor n_part = d_gh_n.view({T * N, H});
   at::Tensor d_w_hh = at::cat({at::mm(rz.t(), h_flat), at::mm(n_part.t(), h_flat)}, 0);
-  at::Tensor d_b_hh = at::cat({rz.sum(0), n_part.sum(0)}, 0);
-  return {d_gi, dh, d_w_hh, d_b_hh};
+  const at::Tensor rz_sum = rz.sum(0);  // the r and z thirds of both biases' gradients are the same
+  at::Tensor d_b_ih = at::cat({rz_sum, d_gi.view({T * N, 3 * H}).narrow(1, 2 * H, H).sum(0)}, 0);
+  at::Tensor d_b_hh = at::cat({rz_sum, n_part.sum(0)}, 0);
+  return {d_gi, dh, d_w_hh, d_b_ih, d_b_hh};
 }
 
 }  // namespace
 
 TORCH_LIBRARY(trama_gru, m) {
-  m.def("forward(Tensor gi, Tensor h0, Tensor w_hh, Tensor b_hh, bool save, Tensor active) -> Tensor[]");
+  m.def("forward(Tensor gi, Tensor h0, Tensor w_hh, Tensor b_ih, Tensor b_hh, bool save, Tensor active) -> Tensor[]");
   m.def("backward(Tensor d_hs, Tensor hs, Tensor saved, Tensor w_hh, Tensor active) -> Tensor[]");
 }
 

@@ -102,16 +102,16 @@ def kernel_available() -> bool:
 
 class _GRUSequence(torch.autograd.Function):
     @staticmethod
-    def forward(ctx, gi, h0, w_hh, b_hh, active):  # noqa: ANN001, ANN205
-        hs, saved = torch.ops.trama_gru.forward(gi, h0, w_hh, b_hh, True, active)
+    def forward(ctx, gi, h0, w_hh, b_ih, b_hh, active):  # noqa: ANN001, ANN205
+        hs, saved = torch.ops.trama_gru.forward(gi, h0, w_hh, b_ih, b_hh, True, active)
         ctx.save_for_backward(hs, saved, w_hh, active)
         return hs
 
     @staticmethod
     def backward(ctx, d_hs):  # noqa: ANN001, ANN205
         hs, saved, w_hh, active = ctx.saved_tensors
-        d_gi, d_h0, d_w_hh, d_b_hh = torch.ops.trama_gru.backward(d_hs, hs, saved, w_hh, active)
-        return d_gi, d_h0, d_w_hh, d_b_hh, None
+        d_gi, d_h0, d_w_hh, d_b_ih, d_b_hh = torch.ops.trama_gru.backward(d_hs, hs, saved, w_hh, active)
+        return d_gi, d_h0, d_w_hh, d_b_ih, d_b_hh, None
 
 
 def resolved_kernel(kernel: str) -> str:
@@ -164,12 +164,14 @@ def gru_unroll(
     if not _use_kernel(rnn, x, kernel):
         out, h_t = torch.gru(x, h0[None], weights, True, 1, 0.0, rnn.training, False, False)
         return out, h_t[0]
-    gi = F.linear(x, rnn.weight_ih_l0, rnn.bias_ih_l0)  # [T, N, 3H]: all input projections in one matmul
+    # [T, N, 3H]: all input projections in one matmul; the kernel adds their bias (no bias-filled output first).
+    gi = F.linear(x, rnn.weight_ih_l0)
     active = torch.empty(0, dtype=torch.long) if steps is None else active_rows(steps.long().cpu(), x.shape[0])
-    if torch.is_grad_enabled() and any(t.requires_grad for t in (gi, h0, rnn.weight_hh_l0, rnn.bias_hh_l0)):
-        hs = _GRUSequence.apply(gi, h0.contiguous(), rnn.weight_hh_l0, rnn.bias_hh_l0, active)
+    params = (rnn.weight_hh_l0, rnn.bias_ih_l0, rnn.bias_hh_l0)
+    if torch.is_grad_enabled() and any(t.requires_grad for t in (gi, h0, *params)):
+        hs = _GRUSequence.apply(gi, h0.contiguous(), *params, active)
     else:
-        hs, _ = torch.ops.trama_gru.forward(gi, h0.contiguous(), rnn.weight_hh_l0, rnn.bias_hh_l0, False, active)
+        hs, _ = torch.ops.trama_gru.forward(gi, h0.contiguous(), *params, False, active)
     return hs[1:], hs[-1]
 
 
