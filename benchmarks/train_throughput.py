@@ -21,6 +21,7 @@ Run: .venv/bin/python benchmarks/train_throughput.py [--threads 2] [--train-step
 from __future__ import annotations
 
 import argparse
+import resource
 import statistics
 import sys
 import tempfile
@@ -74,9 +75,15 @@ class GRUCellLoopAgent(RNNAgent):
         self.cell.bias_ih, self.cell.bias_hh = self.rnn.bias_ih_l0, self.rnn.bias_hh_l0
 
     def unroll(
-        self, inputs: torch.Tensor, h0: torch.Tensor, kernel: str = "auto", extra: Extra = None
+        self,
+        inputs: torch.Tensor,
+        h0: torch.Tensor,
+        kernel: str = "auto",
+        extra: Extra = None,
+        steps: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        b, t, a, _ = inputs.shape  # `kernel` is ignored: this is the reference being compared against
+        # `kernel` and `steps` are ignored: this is the reference being compared against, every step computed.
+        b, t, a, _ = inputs.shape
         x = torch.relu(self._fc1(inputs, extra))  # [B, T, A, H]
         h = h0.reshape(b * a, self.hidden_dim)
         outs = []
@@ -96,19 +103,23 @@ def make_learner(method: str, agent_cls: type[RNNAgent] = RNNAgent, gru_kernel: 
     return QLearner(agent, m.build_mixer(), m, cfg.learner)
 
 
-def bench_updates(cases: dict[str, QLearner], t: int, repeats: int) -> dict[str, float]:
-    """Median ms per update; cases are interleaved so machine load affects them alike."""
+def bench_updates(cases: dict[str, QLearner], t: int, repeats: int) -> tuple[dict[str, float], float]:
+    """(median ms per update per case, page faults per update over all cases); cases are interleaved so machine
+    load affects them alike. The faults show what trama_cli/allocator.py saves: run once more with
+    TRAMA_KEEP_FREED_MEMORY=0 to compare."""
     batch = synthetic_batch(32, t, PROTOSS)
     for learner in cases.values():
         for _ in range(2):
             learner.update(batch, 0)
     times: dict[str, list[float]] = {name: [] for name in cases}
+    faults0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
     for _ in range(repeats):
         for name, learner in cases.items():
             t0 = time.perf_counter()
             learner.update(batch, 0)
             times[name].append(time.perf_counter() - t0)
-    return {name: 1000 * statistics.median(v) for name, v in times.items()}
+    faults = (resource.getrusage(resource.RUSAGE_SELF).ru_minflt - faults0) / (repeats * len(cases))
+    return {name: 1000 * statistics.median(v) for name, v in times.items()}, faults
 
 
 def bench_gru(repeats: int, t: int = 101, n: int = 160, h: int = 64) -> None:
@@ -273,9 +284,10 @@ def main(argv: list[str] | None = None) -> None:
         if t == 100:
             cases["qmix_torch_gru"] = make_learner("qmix", gru_kernel="aten")  # learner.gru_kernel=aten
             cases["qmix_grucell_loop_reference"] = make_learner("qmix", GRUCellLoopAgent)
-        times = bench_updates(cases, t, args.repeats)
+        times, faults = bench_updates(cases, t, args.repeats)
         for name, ms in times.items():
             row(f"update_{name}_b32_t{t}_a5", "ms_per_update", ms, "ms")
+        row(f"update_all_cases_b32_t{t}_a5", "page_faults_per_update", faults, "faults")
         row(f"update_qplex_vs_qmix_b32_t{t}_a5", "ratio", times["qplex"] / times["qmix"], "x")
         if t == 100:
             # The issue's target as a ratio: 60 ms where the GRUCell loop takes about 95 ms on its machine.

@@ -22,8 +22,9 @@ def test_the_grucell_loop_reference_is_the_same_agent():
     plain.load_state_dict({k: v for k, v in loop.state_dict().items() if not k.startswith("cell.")})
     x, h0 = torch.randn(2, 6, 3, 10), torch.randn(2, 3, 8)
     k = torch.randint(0, 2, (2, 6, 3))
+    steps = torch.full((2,), 6)  # every step needed; passed as the learner passes it
     for extra in (torch.randn(2, 6, 3, 3), IndexedExtra(torch.randn(2, 3), k)):
-        q_loop, h_loop = loop.unroll(x, h0, "auto", extra)
-        q, h = plain.unroll(x, h0, "auto", extra)
+        q_loop, h_loop = loop.unroll(x, h0, "auto", extra, steps)
+        q, h = plain.unroll(x, h0, "auto", extra, steps)
         torch.testing.assert_close(q_loop, q)
         torch.testing.assert_close(h_loop, h)

@@ -42,6 +42,9 @@ class ExploreConfig:
     """Env steps of the linear anneal; None = the task's value (50k; 200k for 6h_vs_8z)."""
 
 
+GRU_KERNELS = ("auto", "cpp", "aten")  # learner.gru_kernel choices (nets/gru_sequence.py runs them)
+
+
 @dataclass(frozen=True)
 class LearnerConfig:
     """Double-Q one-step TD learning of the factorised joint value (PyMARL defaults used by the paper)."""
@@ -72,7 +75,7 @@ class LearnerConfig:
 
     gru_kernel: str = "auto"
     """How the learner unrolls the agent's (and TRAMA's predictor's) GRU over a batch: "auto" = the compiled
-    CPU kernel of nets/gru_kernel.cpp where it builds (g++ and ninja; about 25% faster updates here), else
+    CPU kernel of nets/gru_kernel.cpp where it builds (g++ and ninja; a QMIX update 65 vs 87 ms here), else
     torch's; "cpp" = the kernel or an error; "aten" = torch's nn.GRU. The same maths up to float rounding."""
 
     timeout_is_terminal: bool = True
@@ -217,8 +220,9 @@ def validate(cfg: Config) -> None:
             f"learner.batch_size_episodes ({cfg.learner.batch_size_episodes}) exceeds buffer.capacity_episodes "
             f"({cfg.buffer.capacity_episodes}); lower the batch or raise the capacity"
         )
-    if cfg.learner.gru_kernel not in ("auto", "cpp", "aten"):  # nets/gru_sequence.KERNELS
-        raise UserError(f"learner.gru_kernel must be auto, cpp or aten (got {cfg.learner.gru_kernel!r})")
+    if cfg.learner.gru_kernel not in GRU_KERNELS:
+        choices = f"{', '.join(GRU_KERNELS[:-1])} or {GRU_KERNELS[-1]}"
+        raise UserError(f"learner.gru_kernel must be {choices} (got {cfg.learner.gru_kernel!r})")
     if cfg.buffer.obs_dtype not in ("float16", "float32"):
         raise UserError(f"buffer.obs_dtype must be float16 or float32 (got {cfg.buffer.obs_dtype!r})")
     if cfg.explore.epsilon_anneal_steps is not None and cfg.explore.epsilon_anneal_steps < 1:
