@@ -76,8 +76,15 @@ def test_plot_clustering_on_a_run_that_clustered_once(runs, tmp_path):
     assert res.exit_code == 0, res.output
     assert "clustered only once" in res.output and "no preserved-label panel" in res.output
     df = pd.read_csv(tmp_path / "clustering.csv")
-    assert set(df["key"]) == {schema.CLUSTER_CLASSIFIER_LOSS}
+    assert set(df["key"]) == {schema.CLUSTER_CLASSIFIER_LOSS, schema.CLUSTER_ARI}
     assert (tmp_path / "clustering.png").stat().st_size > 1000
+    # The ARI panel is the run's own ARI against the true unit combinations at its one clustering.
+    ari = df[df["key"] == schema.CLUSTER_ARI]
+    m = pd.read_csv(_run(root, "once") / "metrics.csv")
+    logged = m[m["key"] == schema.CLUSTER_ARI]
+    assert len(ari) == len(logged) == 1
+    assert (int(ari["t_env"].iloc[0]), ari["mean"].iloc[0]) == (int(logged["t_env"].iloc[0]),
+                                                                 pytest.approx(logged["value"].iloc[0]))
 
 
 def test_plot_clustering_on_both_runs_keeps_each_what_it_logged(runs, tmp_path):

@@ -58,6 +58,7 @@ def test_every_field_has_a_docstring() -> None:
         ({"n_cl": 1}, "trama.n_cl must be >= 2"),
         ({"n_cl_min": 5, "n_cl_max": 3}, "n_cl_min"),
         ({"cluster_min_samples": 6000}, "cluster_min_samples"),
+        ({"n_cl": 4, "cluster_min_samples": 4}, r"cluster_min_samples \(4\) must be greater than n_cl \(4\)"),
         ({"classifier_epochs": 0}, "classifier_epochs"),
         ({"cluster_min_distinct": 0}, "cluster_min_distinct must be >= 1 or null"),
         ({"cluster_interval_t_env": 0}, "cluster_interval_t_env must be >= 1 or null"),
@@ -67,6 +68,16 @@ def test_every_field_has_a_docstring() -> None:
 def test_bad_values_raise_one_clear_user_error(changes: dict, message: str) -> None:
     with pytest.raises(UserError, match=message):
         TramaConfig(**changes)
+
+
+def test_a_task_default_n_cl_is_checked_against_cluster_min_samples_when_it_is_filled_in() -> None:
+    from dataclasses import replace
+
+    cfg = TramaConfig(cluster_min_samples=4)  # n_cl null: the task's value comes later (task_defaults)
+    assert cfg.n_cl is None
+    assert replace(cfg, n_cl=3).n_cl == 3
+    with pytest.raises(UserError, match="must be greater than n_cl"):
+        replace(cfg, n_cl=4)
 
 
 def test_ablations_combine_and_name_themselves() -> None:

@@ -93,11 +93,14 @@ def ablation(runs: Sequence[Run], out_dir: Path, *, band: str = "std", pdf: bool
 
 def clustering(runs: Sequence[Run], out_dir: Path, *, band: str = "std", pdf: bool = False,
                seed: int = 0) -> list[Path]:
-    """Preserved-label ratio and classifier loss over training, labels side by side (e.g. trama vs trama+no-init).
+    """Preserved-label ratio, classifier loss and cluster ARI against the true unit combinations over training,
+    labels side by side (e.g. trama vs trama+no-init).
 
     Every run must have clustered (a classifier loss is logged at each accepted clustering). The preserved
     ratio compares a clustering with the one before, so a run that clustered once has none: it is left out
-    of that panel (one warning), and the panel is left out when no run has clustered twice.
+    of that panel (one warning), and the panel is left out when no run has clustered twice. The ARI panel
+    needs tasks whose episodes carry a unit combination (every multi-task problem); a run without it is
+    left out of that panel.
     """
     runs = trama_runs(runs, "the clustering plot")
     logged = {r.path: set(read_metrics(r)["key"]) for r in runs}
@@ -113,8 +116,9 @@ def clustering(runs: Sequence[Run], out_dir: Path, *, band: str = "std", pdf: bo
         warn(f"{len(once)} of {len(runs)} runs clustered only once, so they have no preserved-label ratio (it "
              f"compares two clusterings): {what} ({', '.join(once)})")
     keys = [(schema.CLUSTER_PRESERVED, "Preserved label ratio", "ratio"),
-            (schema.CLUSTER_CLASSIFIER_LOSS, "Classifier loss", "cross-entropy")]
-    grid, frame = _curves_grid(runs, keys, band, seed, optional=[schema.CLUSTER_PRESERVED])
+            (schema.CLUSTER_CLASSIFIER_LOSS, "Classifier loss", "cross-entropy"),
+            (schema.CLUSTER_ARI, "Cluster ARI vs unit combination", "ARI")]
+    grid, frame = _curves_grid(runs, keys, band, seed, optional=[schema.CLUSTER_PRESERVED, schema.CLUSTER_ARI])
     fig = figures.curves_figure(grid)
     return [figures.save(fig, out_dir, "clustering", pdf=pdf), _csv(out_dir, "clustering", frame)]
 

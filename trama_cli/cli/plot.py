@@ -24,7 +24,7 @@ PLOT_KINDS = {
     "learning-curves": "test return and win rate vs t_env per method, mean over seeds with a --band",
     "cumulative-return": "area under the mean test-return curve / (max return x t_env span), per method and n_cl",
     "prediction-accuracy": "TRAMA predictor accuracy at --t-env x t_episode 0/10/20/30, tables + heatmap",
-    "clustering": "preserved-label ratio and classifier loss over training, per label (with/without carry-over)",
+    "clustering": "preserved-label ratio, classifier loss and cluster ARI vs the unit combinations over training, per label",
     "embedding": "trajectory embeddings of a `trama cluster` output, PCA to 2-D, coloured by class",
     "ablation": "mean test-return curves of ablation variants (labels) on one task",
 }

@@ -205,6 +205,12 @@ class TramaConfig:
         for name in ("vqvae_update_interval_episodes", "cluster_interval_episodes", "kmeans_n_init_first"):
             if getattr(self, name) < 1:
                 raise UserError(f"trama.{name} must be >= 1 (got {getattr(self, name)})")
+        if self.n_cl is not None and self.cluster_min_samples <= self.n_cl:
+            # K-means needs more sequences than classes; caught here rather than at the first clustering.
+            raise UserError(
+                f"trama.cluster_min_samples ({self.cluster_min_samples}) must be greater than n_cl ({self.n_cl}): "
+                "K-means needs more stored sequences than classes"
+            )
         if self.cluster_min_samples > self.cluster_max_samples:
             raise UserError(
                 f"trama.cluster_min_samples ({self.cluster_min_samples}) must be <= cluster_max_samples "

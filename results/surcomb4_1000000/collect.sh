@@ -1,0 +1,65 @@
+#!/usr/bin/env bash
+# Issue 13's results from whatever runs have finished: the partial tables while the experiment goes on, the
+# final ones once it is done. Safe to rerun at any time, also while run_experiment.sh is training.
+#   1. finds the finished runs (`trama sweep status --json` of every sweep under RUNS_DIR/sweeps);
+#   2. evaluates each finished run once: `trama ood-eval RUN --tasks id,ood1..ood5 --episodes 50` (its rows go
+#      to RUN/eval/ood_<task>.csv; a run that has all six files is not evaluated again);
+#   3. copies each finished run's summary (config.yaml, run.json, metrics.csv, eval/*.csv; no checkpoints)
+#      to runs/surcomb4/<method>/<run>/ next to this file;
+#   4. rewrites tables/ and figures/ next to this file from those summaries alone, so anyone can redo them
+#      from a clone: `trama table ood|training-time|prediction-accuracy`, `trama plot learning-curves|
+#      cumulative-return|prediction-accuracy|clustering`.
+# Usage: bash results/surcomb4_1000000/collect.sh [--dry-run]   (--dry-run: print the finished runs and stop)
+#   RUNS_DIR (default ~/trama-runs/surcomb4_1M), TRAMA (default: trama), EPISODES (50), REPS (50000),
+#   RESULTS_DIR (default: the folder of this script; where runs/, tables/ and figures/ go).
+set -euo pipefail
+shopt -s nullglob
+here="${RESULTS_DIR:-$(cd "$(dirname "$0")" && pwd)}"
+runs="${RUNS_DIR:-$HOME/trama-runs/surcomb4_1M}"
+trama=${TRAMA:-trama}
+episodes=${EPISODES:-50}
+reps=${REPS:-50000}
+tasks="id,ood1..ood5"
+dry=0
+case "${1:-}" in
+  "") ;;
+  --dry-run) dry=1 ;;
+  *) echo "collect.sh: unknown argument '$1'; usage: bash collect.sh [--dry-run]" >&2; exit 2 ;;
+esac
+[ -d "$runs/sweeps" ] || { echo "collect.sh: no sweeps under $runs (set RUNS_DIR)" >&2; exit 2; }
+
+finished=()
+for sweep in "$runs"/sweeps/*/; do
+  while IFS= read -r path; do finished+=("$path"); done < <(
+    $trama sweep status "$sweep" --json |
+      python3 -c 'import json, sys; [print(r["path"]) for r in json.load(sys.stdin)["runs"] if r["state"] == "done"]')
+done
+echo "${#finished[@]} finished runs under $runs"
+[ ${#finished[@]} -gt 0 ] || exit 0
+printf '  %s\n' "${finished[@]}"
+[ "$dry" = 1 ] && exit 0
+
+for run in "${finished[@]}"; do
+  rows=("$run"/eval/ood_*.csv)
+  if [ ${#rows[@]} -lt 6 ]; then
+    echo "ood-eval $run"
+    $trama ood-eval "$run" --tasks "$tasks" --episodes "$episodes" --out "$runs/ood_eval/$(basename "$run")" --reps 2000
+  fi
+  rel=${run#"$runs"/}
+  dest="$here/runs/$rel"
+  mkdir -p "$dest/eval"
+  cp "$run/config.yaml" "$run/run.json" "$run/metrics.csv" "$dest/"
+  cp "$run"/eval/*.csv "$dest/eval/"
+done
+
+summaries="$here/runs/surcomb4"
+$trama table ood "$summaries" --tasks "$tasks" --reps "$reps" --out "$here/tables"
+$trama table training-time "$summaries" --out "$here/tables"
+$trama plot learning-curves "$summaries" --band std --out "$here/figures"
+$trama plot cumulative-return "$summaries" --out "$here/figures"
+if compgen -G "$summaries/trama/*/config.yaml" > /dev/null; then  # TRAMA's predictor and clustering only
+  $trama table prediction-accuracy "$summaries" --t-env 1M --out "$here/tables"
+  $trama plot prediction-accuracy "$summaries" --t-env 1M --out "$here/figures"
+  $trama plot clustering "$summaries" --out "$here/figures"
+fi
+echo "wrote $here/tables and $here/figures from ${#finished[@]} finished runs"

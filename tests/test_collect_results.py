@@ -1,0 +1,99 @@
+"""results/surcomb4_1000000/collect.sh: only finished runs are evaluated and copied, each evaluated once,
+and the tables and figures are rebuilt from the copied summaries alone.
+
+One real tiny sweep (qmix seeds 0-1, trama seed 0, surcomb4) is trained; qmix seed 1 is then marked pending
+in the sweep's status file, as a run the sweep has not finished.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+SCRIPT = REPO / "results" / "surcomb4_1000000" / "collect.sh"
+TINY = ["--batch-envs", "2", "--set", "test.episodes=2", "--set", "learner.batch_size_episodes=2",
+        "--set", "buffer.capacity_episodes=32", "--set", "test.interval_steps=150", "--set", "log.interval_steps=50",
+        "--set", "trama.n_codes=32", "--set", "trama.cluster_start_t_env=0", "--set", "trama.cluster_min_samples=6",
+        "--set", "trama.cluster_interval_episodes=4", "--set", "trama.classifier_epochs=5"]
+TASKS = ["surcomb4", "ood1", "ood2", "ood3", "ood4", "ood5"]
+
+pytestmark = pytest.mark.skipif(shutil.which("bash") is None or not sys.platform.startswith("linux"),
+                                reason="the script is bash for Linux")
+
+
+def env(runs: Path, results: Path) -> dict[str, str]:
+    return {**os.environ, "TRAMA": f"{sys.executable} -m trama_cli.cli.app", "RUNS_DIR": str(runs),
+            "RESULTS_DIR": str(results), "EPISODES": "2", "REPS": "200", "OMP_NUM_THREADS": "1",
+            "PYTHONPATH": os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")])}
+
+
+def collect(runs: Path, results: Path, *args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(["bash", str(SCRIPT), *args], capture_output=True, text=True, env=env(runs, results))
+
+
+@pytest.fixture(scope="module")
+def collected(tmp_path_factory):
+    runs, results = tmp_path_factory.mktemp("runs"), tmp_path_factory.mktemp("results")
+    for methods, seeds in (("qmix", "0..1"), ("trama", "0")):
+        done = subprocess.run([sys.executable, "-m", "trama_cli.cli.app", "sweep", "run", "--tasks", "surcomb4",
+                               "--methods", methods, "--seeds", seeds, "--t-max", "300", "--runs-dir", str(runs),
+                               "--parallel", "1", *TINY], capture_output=True, text=True, env=env(runs, results))
+        assert done.returncode == 0, done.stdout + done.stderr
+    (status_file,) = (p for p in (runs / "sweeps").glob("*/status.json") if "qmix_seed1" in p.read_text())
+    status = json.loads(status_file.read_text())
+    status["runs"]["surcomb4/qmix/qmix_seed1"]["state"] = "pending"
+    status_file.write_text(json.dumps(status))
+    first = collect(runs, results)
+    assert first.returncode == 0, first.stdout + first.stderr
+    return runs, results, first
+
+
+def test_only_finished_runs_are_evaluated_and_copied(collected):
+    runs, results, first = collected
+    assert "2 finished runs" in first.stdout
+    copied = sorted(str(p.parent.relative_to(results)) for p in results.glob("runs/*/*/*/config.yaml"))
+    assert copied == ["runs/surcomb4/qmix/qmix_seed0", "runs/surcomb4/trama/trama_seed0"]
+    for run in copied:
+        files = {p.name for p in (results / run).rglob("*") if p.is_file()}
+        assert files == {"config.yaml", "run.json", "metrics.csv"} | {f"ood_{t}.csv" for t in TASKS}
+        rows = pd.read_csv(results / run / "eval" / "ood_ood3.csv")
+        assert len(rows) == 2  # EPISODES=2 greedy episodes
+    assert not (runs / "surcomb4" / "qmix" / "qmix_seed1" / "eval").exists()  # the pending run: not evaluated
+
+
+def test_tables_come_from_the_copied_summaries(collected):
+    _, results, _ = collected
+    table = pd.read_csv(results / "tables" / "ood_return.csv")
+    assert list(dict.fromkeys(table["row"])) == ["ID (surcomb4)", *TASKS[1:]]
+    assert set(table["column"]) == {"qmix", "trama"} and (table["n"] == 1).all()
+    episodes = pd.read_csv(results / "runs" / "surcomb4" / "qmix" / "qmix_seed0" / "eval" / "ood_ood1.csv")
+    cell = table[(table["row"] == "ood1") & (table["column"] == "qmix")]
+    assert cell["mean"].iloc[0] == pytest.approx(episodes["return"].mean())
+    assert (results / "tables" / "ood_confidence.md").is_file()  # TRAMA's predictor confidence, flagged share
+    for name in ("learning_curves.png", "cumulative_return.csv", "clustering.csv", "prediction_accuracy.png"):
+        assert (results / "figures" / name).is_file(), name
+    assert (results / "tables" / "training_time.md").is_file()
+
+
+def test_a_rerun_evaluates_nothing_again(collected):
+    runs, results, _ = collected
+    evals = {p: p.stat().st_mtime_ns for p in runs.glob("surcomb4/*/*/eval/*.csv")}
+    again = collect(runs, results)
+    assert again.returncode == 0, again.stderr
+    assert "ood-eval" not in again.stdout
+    assert {p: p.stat().st_mtime_ns for p in runs.glob("surcomb4/*/*/eval/*.csv")} == evals
+
+
+def test_bad_arguments_exit_2(tmp_path):
+    res = collect(tmp_path, tmp_path, "--bogus")
+    assert res.returncode == 2 and "unknown argument '--bogus'" in res.stderr
+    res = collect(tmp_path / "nowhere", tmp_path)
+    assert res.returncode == 2 and "no sweeps under" in res.stderr
