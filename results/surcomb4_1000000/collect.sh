@@ -8,7 +8,7 @@
 #      to runs/surcomb4/<method>/<run>/ next to this file;
 #   4. rewrites tables/ and figures/ next to this file from those summaries alone, so anyone can redo them
 #      from a clone: `trama table ood|training-time|prediction-accuracy`, `trama plot learning-curves|
-#      cumulative-return|prediction-accuracy|clustering`.
+#      cumulative-return|task-returns|prediction-accuracy|clustering`.
 # Usage: bash results/surcomb4_1000000/collect.sh [--dry-run]   (--dry-run: print the finished runs and stop)
 #   RUNS_DIR (default ~/trama-runs/surcomb4_1M), TRAMA (default: trama), EPISODES (50), REPS (50000),
 #   RESULTS_DIR (default: the folder of this script; where runs/, tables/ and figures/ go).
@@ -57,6 +57,7 @@ $trama table ood "$summaries" --tasks "$tasks" --reps "$reps" --out "$here/table
 $trama table training-time "$summaries" --out "$here/tables"
 $trama plot learning-curves "$summaries" --band std --out "$here/figures"
 $trama plot cumulative-return "$summaries" --out "$here/figures"
+$trama plot task-returns "$summaries" --band std --out "$here/figures"
 if compgen -G "$summaries/trama/*/config.yaml" > /dev/null; then  # TRAMA's predictor and clustering only
   $trama table prediction-accuracy "$summaries" --t-env 1M --out "$here/tables"
   $trama plot prediction-accuracy "$summaries" --t-env 1M --out "$here/figures"

@@ -91,6 +91,30 @@ def test_prediction_accuracy_nearest_logged_t_env(runs, tmp_path):
     assert "(t_env=100k)" in table and "nearest to 1M (used: 100k)" in table
 
 
+def test_task_returns_one_panel_per_unit_combination(tmp_path):
+    root = tmp_path / "runs"
+    a, b = (schema.per_task_key(schema.TEST_RETURN_MEAN, c) for c in ("2c3s|surrounded", "3s2z|surrounded"))
+    for seed in (1, 2):
+        rf.write_run(root, method="qplex", seed=seed, metrics={schema.TEST_RETURN_MEAN: rf.ramp(hi=seed),
+                                                               a: rf.ramp(hi=2.0 * seed), b: rf.ramp(hi=0.5)})
+    # A run that never logged combination b (e.g. a task without it) is left out of b's panel only.
+    rf.write_run(root, method="qmix", seed=1, metrics={schema.TEST_RETURN_MEAN: rf.ramp(), a: rf.ramp(hi=3.0)})
+    res = invoke("plot", "task-returns", root, "--out", tmp_path / "fig")
+    assert res.exit_code == 0, res.output
+    assert non_empty_image(tmp_path / "fig" / "task_returns.png")
+    df = pd.read_csv(tmp_path / "fig" / "task_returns.csv")
+    assert list(df.columns) == CURVE_COLUMNS and set(df["key"]) == {a, b}
+    last = df.groupby(["key", "label"]).last()
+    assert last.loc[(a, "qplex"), "mean"] == pytest.approx((2.0 + 4.0) / 2)
+    assert last.loc[(a, "qmix"), "mean"] == pytest.approx(3.0)
+    assert set(df.loc[df["key"] == b, "label"]) == {"qplex"}
+
+    only_total = rf.write_run(tmp_path / "single", method="qmix", metrics={schema.TEST_RETURN_MEAN: rf.ramp()})
+    res = invoke("plot", "task-returns", only_total, "--out", tmp_path / "none")
+    assert res.exit_code == 2 and "no run logged a per-task test return" in res.output
+    assert not (tmp_path / "none").exists() or not list((tmp_path / "none").iterdir())
+
+
 @pytest.mark.parametrize(
     ("args", "fragment"),
     [(("bogus",), "unknown plot kind 'bogus'"), ((), "trama plot KIND"), (("learning-curves",), "no run folders given"),

@@ -13,6 +13,7 @@ import matplotlib
 import numpy as np
 import pandas as pd
 from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
 
 from trama_cli.analysis.curves import BANDS, Curve
 from trama_cli.analysis.outputs import save_figure_atomic
@@ -28,26 +29,40 @@ def save(fig: Figure, out_dir: Path, stem: str, *, pdf: bool = False) -> Path:
 def curves_figure(
     grid: Sequence[Sequence[tuple[str, str, Mapping[str, Curve]]]], *, xlabel: str = "t_env", title: str = ""
 ) -> Figure:
-    """A grid of panels (rows of (panel title, y label, {legend label: curve})), shaded bands, the legend
-    naming the band."""
+    """A grid of panels (rows of (panel title, y label, {legend label: curve})), shaded bands, and one
+    legend under the panels naming the band: group names are long (config differences), and one colour
+    per name across panels lets a single legend serve them all."""
     n_rows, n_cols = len(grid), max(len(r) for r in grid)
-    fig = Figure(figsize=(5.0 * n_cols, 3.8 * n_rows))
+    names = list(dict.fromkeys(name for panels in grid for _, _, curves in panels for name in curves))
+    colour = {name: f"C{i % 10}" for i, name in enumerate(names)}
+    n_runs: dict[str, set[int]] = {name: set() for name in names}
+    band_names: set[str] = set()
+    ncol = min(len(names), 2 if n_cols == 1 else 3) or 1
+    legend_in = 0.25 + 0.22 * -(-len(names) // ncol)
+    height = 3.8 * n_rows + legend_in
+    fig = Figure(figsize=(max(5.0 * n_cols, 7.0), height))
     axes = fig.subplots(n_rows, n_cols, squeeze=False)
     for row, panels in enumerate(grid):
         for ax, (panel_title, ylabel, curves) in zip(axes[row], panels, strict=False):
-            band_names = set()
             for name, c in curves.items():
-                (line,) = ax.plot(c.t_env, c.mean, label=f"{name} (n={c.n_runs})")
-                ax.fill_between(c.t_env, c.lower, c.upper, color=line.get_color(), alpha=0.2, linewidth=0)
+                ax.plot(c.t_env, c.mean, color=colour[name])
+                ax.fill_between(c.t_env, c.lower, c.upper, color=colour[name], alpha=0.2, linewidth=0)
+                n_runs[name].add(c.n_runs)
                 band_names.add(BANDS[c.band])
             ax.set_title(panel_title)
             ax.set_xlabel(xlabel)
             ax.set_ylabel(ylabel)
             ax.grid(alpha=0.3)
-            ax.legend(title="; ".join(sorted(band_names)), fontsize=8, title_fontsize=8)
+        for ax in axes[row][len(panels):]:  # rows of different widths (e.g. tasks with fewer unit combinations)
+            ax.set_visible(False)
+    if names:
+        handles = [Line2D([], [], color=colour[n]) for n in names]
+        labels = [f"{n} (n={min(n_runs[n])}{'' if len(n_runs[n]) == 1 else f'-{max(n_runs[n])}'})" for n in names]
+        fig.legend(handles, labels, loc="lower center", ncol=ncol, fontsize=8, title_fontsize=8,
+                   title="; ".join(sorted(band_names)), frameon=False)
     if title:
         fig.suptitle(title)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0.0, legend_in / height, 1.0, 1.0))
     return fig
 
 

@@ -51,7 +51,7 @@ def _curves_grid(runs: Sequence[Run], keys: Sequence[tuple[str, str, str]], band
                  optional: Sequence[str] = ()) -> tuple[list[list[Panel]], pd.DataFrame]:
     """A grid of aggregate-curve panels, a row per task and a column per (metric key, title, y label),
     and the CSV rows behind it (columns: task, label, key, t_env, mean, lower, upper, n_runs, band).
-    A key in `optional` that no run logged gets no column."""
+    A key in `optional` that no run of a task logged gets no panel in that task's row."""
     tasks = list(dict.fromkeys(r.task for r in runs))
     by_key = _series_by_group(config_groups(runs), [key for key, _, _ in keys], optional)  # reads all first
     keys = [k for k in keys if by_key[k[0]]]
@@ -65,7 +65,8 @@ def _curves_grid(runs: Sequence[Run], keys: Sequence[tuple[str, str, str]], band
                     c = curves.aggregate(series, band, seed=seed)
                     group_curves[name] = c
                     frames.append(curves.curve_frame(c, task=task, label=name, key=key))
-            row.append((f"{title} ({task})" if len(tasks) > 1 else title, ylabel, group_curves))
+            if group_curves or key not in optional:
+                row.append((f"{title} ({task})" if len(tasks) > 1 else title, ylabel, group_curves))
         grid.append(row)
     return grid, pd.concat(frames, ignore_index=True)
 
@@ -121,6 +122,22 @@ def clustering(runs: Sequence[Run], out_dir: Path, *, band: str = "std", pdf: bo
     grid, frame = _curves_grid(runs, keys, band, seed, optional=[schema.CLUSTER_PRESERVED, schema.CLUSTER_ARI])
     fig = figures.curves_figure(grid)
     return [figures.save(fig, out_dir, "clustering", pdf=pdf), _csv(out_dir, "clustering", frame)]
+
+
+def task_returns(runs: Sequence[Run], out_dir: Path, *, band: str = "std", pdf: bool = False,
+                 seed: int = 0) -> list[Path]:
+    """Test return per unit combination of each training task vs t_env, per label: which of a multi-task
+    problem's tasks a method has learned and which it has not (a row of panels per training task)."""
+    prefix = schema.TEST_RETURN_MEAN + "/"
+    combos = list(dict.fromkeys(
+        k for r in runs for k in read_metrics(r)["key"].drop_duplicates() if str(k).startswith(prefix)))
+    if not combos:
+        raise UserError(f"no run logged a per-task test return ('{prefix}<units>' in metrics.csv); the task-returns "
+                        "plot needs runs of multi-task problems")
+    keys = [(k, f"Test return: {k[len(prefix):]}", "return") for k in combos]
+    grid, frame = _curves_grid(runs, keys, band, seed, optional=combos)
+    fig = figures.curves_figure(grid)
+    return [figures.save(fig, out_dir, "task_returns", pdf=pdf), _csv(out_dir, "task_returns", frame)]
 
 
 def cumulative_return_frame(runs: Sequence[Run], *, max_return: float | None = None) -> pd.DataFrame:

@@ -27,6 +27,7 @@ PLOT_KINDS = {
     "clustering": "preserved-label ratio, classifier loss and cluster ARI vs the unit combinations over training, per label",
     "embedding": "trajectory embeddings of a `trama cluster` output, PCA to 2-D, coloured by class",
     "ablation": "mean test-return curves of ablation variants (labels) on one task",
+    "task-returns": "test return per unit combination of the training task vs t_env, per method",
 }
 TABLE_KINDS = {
     "ood": "OOD return / win-rate tables from the runs' eval/ood_*.csv rows",
@@ -41,6 +42,7 @@ NEEDED_KEYS = {
     "learning-curves": (schema.TEST_RETURN_MEAN, schema.TEST_WON_MEAN),
     "cumulative-return": (schema.TEST_RETURN_MEAN,),
     "ablation": (schema.TEST_RETURN_MEAN,),
+    "task-returns": (schema.TEST_RETURN_MEAN,),  # the per-combination keys are logged beside it
     "clustering": (schema.CLUSTER_CLASSIFIER_LOSS,),  # logged at each clustering; the preserved ratio from the second
     "prediction-accuracy": tuple(schema.pred_acc_key(t) for t in schema.PRED_ACC_TIMESTEPS),
 }
@@ -123,6 +125,7 @@ def plot(
             "prediction-accuracy": lambda r: write_accuracy(r, out_dir, t_targets=targets, pdf=pdf),
             "clustering": lambda r: plots.clustering(r, out_dir, band=band, pdf=pdf, seed=seed),
             "ablation": lambda r: plots.ablation(r, out_dir, band=band, pdf=pdf, seed=seed),
+            "task-returns": lambda r: plots.task_returns(r, out_dir, band=band, pdf=pdf, seed=seed),
         }
         written = makers[kind](runs)
     for p in written:
