@@ -1,4 +1,5 @@
-"""Everything `trama ood-eval` and `trama table ood` write from per-episode eval rows.
+"""Everything `trama ood-eval` and `trama table ood` write from per-episode eval rows (and, for `table ood`,
+the rows runs saved earlier: `saved_eval_rows`).
 
 Outputs in one folder:
     ood_episodes.csv                      the per-episode rows of every model (identity columns added)
@@ -16,6 +17,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pandas as pd
@@ -24,6 +26,24 @@ from trama_cli.analysis import figures, ood
 from trama_cli.analysis.outputs import write_csv_atomic
 from trama_cli.analysis.specs import table_order
 from trama_cli.analysis.tables import write_table
+
+if TYPE_CHECKING:
+    from trama_cli.analysis.runs_index import Run
+
+
+def saved_eval_rows(runs: Sequence[Run], pattern: str) -> tuple[pd.DataFrame, list[str]]:
+    """The per-episode rows the runs saved under eval/<pattern> (`trama table ood`), each labelled by
+    today's config grouping whatever ood-eval wrote then, and the group names in order."""
+    from trama_cli.analysis.runs_index import model_groups, read_eval
+
+    group_of = model_groups(runs)
+    frames = []
+    for run in runs:
+        rows = read_eval(run, pattern).assign(label=group_of[run.path])
+        if "run_id" not in rows.columns:
+            rows = rows.assign(run_id=run.key)
+        frames.append(rows)
+    return pd.concat(frames, ignore_index=True), list(dict.fromkeys(group_of.values()))
 
 
 def task_order(episodes: pd.DataFrame, id_tasks: set[str], wanted: Sequence[str] | None = None) -> list[str]:

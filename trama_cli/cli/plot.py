@@ -171,27 +171,16 @@ def table(
 
 def _ood_table(runs: list[Run], out: Path, tasks: str | None, pattern: str, threshold: float, reps: int,
                pdf: bool) -> list[Path]:
-    import pandas as pd
-
-    from trama_cli.analysis.ood_report import task_order, write_ood_report
-    from trama_cli.analysis.runs_index import model_groups, read_eval
+    from trama_cli.analysis.ood_report import saved_eval_rows, task_order, write_ood_report
     from trama_cli.analysis.usable import eval_rows, usable_runs
 
     wanted = parse_task_spec(tasks) if tasks else None
     runs = usable_runs(runs, eval_rows(pattern))
-    group_of = model_groups(runs)
-    frames = []
-    for run in runs:
-        rows = read_eval(run, pattern)
-        rows = rows.assign(label=group_of[run.path])  # today's grouping, whatever ood-eval wrote then
-        if "run_id" not in rows.columns:
-            rows = rows.assign(run_id=run.key)
-        frames.append(rows)
-    episodes = pd.concat(frames, ignore_index=True)
+    episodes, labels = saved_eval_rows(runs, pattern)
     id_tasks = {r.task for r in runs}
     rows_order = task_order(episodes, id_tasks, wanted)
     if not rows_order:
         raise UserError(f"none of the tasks {', '.join(table_order(wanted or [], id_tasks))} appear in the eval "
                         "rows; check --tasks")
-    return write_ood_report(episodes, out, tasks=rows_order, labels=list(dict.fromkeys(group_of.values())),
-                            id_tasks=id_tasks, threshold=threshold, pdf=pdf, reps=reps)
+    return write_ood_report(episodes, out, tasks=rows_order, labels=labels, id_tasks=id_tasks, threshold=threshold,
+                            pdf=pdf, reps=reps)
