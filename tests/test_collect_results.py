@@ -81,6 +81,10 @@ def test_tables_come_from_the_copied_summaries(collected):
     for name in ("learning_curves.png", "cumulative_return.csv", "clustering.csv", "prediction_accuracy.png"):
         assert (results / "figures" / name).is_file(), name
     assert (results / "tables" / "training_time.md").is_file()
+    beside = (results / "tables" / "beside_paper.md").read_text()
+    ours = f"{cell['mean'].iloc[0]:.3f} (n=1)"
+    assert f"| ood1 | {ours} | 2.077 ± 0.422 |" in beside  # qmix's cell, then the paper's QMIX on OOD #1
+    assert "| t_episode=0 |" in beside and "0.766 ± 0.085" in beside
 
 
 def test_a_rerun_evaluates_nothing_again(collected):

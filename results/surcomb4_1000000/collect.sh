@@ -8,7 +8,8 @@
 #      to runs/surcomb4/<method>/<run>/ next to this file;
 #   4. rewrites tables/ and figures/ next to this file from those summaries alone, so anyone can redo them
 #      from a clone: `trama table ood|training-time|prediction-accuracy`, `trama plot learning-curves|
-#      cumulative-return|task-returns|prediction-accuracy|clustering`.
+#      cumulative-return|task-returns|prediction-accuracy|clustering`, and tables/beside_paper.md (ours beside
+#      the paper's numbers, paper_numbers.csv).
 # Usage: bash results/surcomb4_1000000/collect.sh [--dry-run]   (--dry-run: print the finished runs and stop)
 #   RUNS_DIR (default ~/trama-runs/surcomb4_1M), TRAMA (default: trama), EPISODES (50), REPS (50000),
 #   RESULTS_DIR (default: the folder of this script; where runs/, tables/ and figures/ go).
@@ -63,4 +64,5 @@ if compgen -G "$summaries/trama/*/config.yaml" > /dev/null; then  # TRAMA's pred
   $trama plot prediction-accuracy "$summaries" --t-env 1M --out "$here/figures"
   $trama plot clustering "$summaries" --out "$here/figures"
 fi
+python3 "$(dirname "$0")/beside_paper.py" "$here"
 echo "wrote $here/tables and $here/figures from ${#finished[@]} finished runs"

@@ -1,0 +1,92 @@
+"""Our tables beside the paper's numbers: RESULTS_DIR/tables/beside_paper.md, from RESULTS_DIR/tables/*.csv and
+the paper_numbers.csv next to this file.
+
+paper_numbers.csv holds the paper's "Return of OOD tests" and "Win-rate of OOD tests" tables (4 models x 50
+episodes per method, StarCraft II, the paper's training budget) and its prediction-accuracy row for SurComb4 at
+t_env = 1M. Ours come from the simulator at 1M env steps. Standard library only, so any python3 runs it.
+Usage: python3 beside_paper.py [RESULTS_DIR]   (default: this file's folder)
+"""
+
+from __future__ import annotations
+
+import csv
+import sys
+from pathlib import Path
+
+PAPER_METHOD = {"trama": "TRAMA", "qmix": "QMIX", "qplex": "QPLEX", "emc": "EMC"}
+TABLES = [("return", "ood_return.csv", "Return"), ("win_rate", "ood_win_rate.csv", "Win rate")]
+
+
+def read(path: Path) -> list[dict[str, str]]:
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def paper_method(label: str) -> str | None:
+    """Our group label -> the paper's column: trama-released / trama-paper both set beside TRAMA."""
+    head = label.split()[0].split("-")[0].lower()
+    return head if head in PAPER_METHOD else None
+
+
+def cell(mean: str, spread: str, n: str) -> str:
+    text = f"{float(mean):.3f}"
+    if n and int(float(n)) > 1:
+        text += f" ± {float(spread):.3f}"
+    return f"{text} (n={int(float(n))})" if n else text
+
+
+def ours_vs_paper(ours: list[dict[str, str]], paper: list[dict[str, str]], table: str, rows: list[str],
+                  title: str, first: str = "task") -> list[str]:
+    labels = list(dict.fromkeys(r["column"] for r in ours))
+    ours_at = {(r["row"], r["column"]): r for r in ours}
+    paper_at = {(r["row"], r["method"]): r for r in paper if r["table"] == table}
+    head = [first]
+    for label in labels:
+        head.append(f"{label} (ours)")
+        method = paper_method(label)
+        if method is not None:
+            head.append(f"{PAPER_METHOD[method]} (paper)")
+    lines = [f"**{title}**", "", "| " + " | ".join(head) + " |", "|---" + "|:-:" * (len(head) - 1) + "|"]
+    for row in rows:
+        cells = [row]
+        for label in labels:
+            r = ours_at.get((row, label))
+            cells.append(cell(r["mean"], r["spread"], r["n"]) if r else "-")
+            method = paper_method(label)
+            if method is not None:
+                p = paper_at.get((row, method))
+                cells.append(f"{float(p['mean']):.3f} ± {float(p['std']):.3f}" if p else "-")
+        lines.append("| " + " | ".join(cells) + " |")
+    return lines + [""]
+
+
+def main(results: Path) -> Path:
+    paper = read(Path(__file__).resolve().parent / "paper_numbers.csv")
+    tables = results / "tables"
+    out = ["# Ours (simulator, 1M env steps) beside the paper's (StarCraft II, 5M-class budget)", "",
+           "Ours: mean ± std across models (n = models, 50 greedy episodes each); the paper: mean ± std across "
+           "its 4 models. Simulator numbers are not StarCraft II numbers; see README.md for what can and cannot "
+           "be read from this.", ""]
+    for table, name, title in TABLES:
+        if (tables / name).is_file():
+            ours = read(tables / name)
+            rows = list(dict.fromkeys(r["row"] for r in ours))
+            out += ours_vs_paper(ours, paper, table, rows, f"{title} of OOD tests")
+    accuracy = sorted(tables.glob("prediction_accuracy_*.csv"))
+    if accuracy:
+        # rows: t_episode; one column, named by the t_env the values come from (the nearest logged to 1M)
+        ours = [dict(r, row=r["column"], column="trama " + r["table"].split("(")[-1].rstrip(")"))
+                for r in read(accuracy[-1]) if r["row"] == "surcomb4"]
+        rows = list(dict.fromkeys(r["row"] for r in ours))
+        out += ours_vs_paper(ours, paper, "prediction_accuracy", rows,
+                             "Accuracy of trajectory class prediction on surcomb4 (paper: SurComb4 at t_env = 1M)",
+                             first="t_episode")
+    path = tables / "beside_paper.md"
+    tmp = path.with_suffix(".md.tmp")
+    tmp.write_text("\n".join(out))
+    tmp.replace(path)
+    return path
+
+
+if __name__ == "__main__":
+    print(f"wrote {main(Path(sys.argv[1]) if len(sys.argv) > 1 else Path(__file__).resolve().parent)}")
