@@ -13,6 +13,8 @@ on), the share of labels kept from the previous clustering, and whether the roun
     # a few minutes: everything earlier and smaller
     .venv/bin/python benchmarks/clustering_quality.py --cluster-start 6000 --cluster-every 100 \
         --min-samples 150 --vq-every-update-until 3000 --out results/clustering_quality/small
+    # no training: the same table from finished (or running) TRAMA runs, e.g. issue 13's 1M runs
+    .venv/bin/python benchmarks/clustering_quality.py --from-runs ~/trama-runs/surcomb4_1M/surcomb4/trama/*_seed0
 
 Before training it prints the expected env steps and minutes; while training, the measured rate and an
 estimate of what is left. Writes (with --out) clustering_quality.csv and summary.md, atomically.
@@ -120,6 +122,28 @@ class StopAfterClusterings:
         return self.n > 0 and counters.t_env >= self.cluster_start and self.accepted() >= self.n
 
 
+def from_runs(paths: list[Path], n: int) -> list[dict[str, object]]:
+    """The first n clustering rounds (0 = all) that trained runs logged, labelled by their preset (and seed
+    when a preset has several runs)."""
+    import yaml
+
+    configs = []
+    for path in paths:
+        config = path / "config.yaml"
+        if not config.is_file() or not (path / "metrics.csv").is_file():
+            raise SystemExit(f"clustering_quality.py: {path} is not a run folder (no config.yaml or metrics.csv)")
+        configs.append(yaml.safe_load(config.read_text()))
+    presets = [c.get("preset") or "paper" for c in configs]
+    rows: list[dict[str, object]] = []
+    for path, cfg, preset in zip(paths, configs, presets, strict=True):
+        if cfg.get("method") != "trama":
+            raise SystemExit(f"clustering_quality.py: {path} is a {cfg.get('method')} run; pass TRAMA runs")
+        label = preset if presets.count(preset) == 1 else f"{preset} (seed {cfg.get('seed')})"
+        rounds = cluster_rounds(read_metrics(path / "metrics.csv"), label)
+        rows += rounds[:n] if n > 0 else rounds
+    return rows
+
+
 def run_preset(args: argparse.Namespace, preset: str, runs_root: Path) -> list[dict[str, object]]:
     cfg = resolve_new_config(args.task, "trama", args.seed, args.t_max, args.batch_envs,
                              overrides_for(args, preset), preset=preset)
@@ -176,12 +200,14 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--set", action="append", default=[], help="config override for every preset (after it)")
     p.add_argument("--runs-dir", type=Path, default=None, help="keep the runs here (default: a scratch folder)")
     p.add_argument("--out", type=Path, default=None, help="write clustering_quality.csv and summary.md here")
+    p.add_argument("--from-runs", type=Path, nargs="+", default=None, metavar="RUN_DIR",
+                   help="train nothing: report the first --clusterings rounds (0 = all) these TRAMA runs logged")
     args = p.parse_args(argv)
     args.presets = [x.strip() for x in args.presets.split(",") if x.strip()]
     unknown = [x for x in args.presets if x not in PRESETS]
     if unknown:
         p.error(f"unknown preset {unknown[0]!r}; valid: {', '.join(PRESETS)}")
-    if args.clusterings < 0 or (args.clusterings == 0 and args.t_max is None):
+    if args.clusterings < 0 or (args.clusterings == 0 and args.t_max is None and args.from_runs is None):
         p.error("--clusterings 0 needs --t-max")
     if args.t_max is None:
         args.t_max = args.cluster_start + args.clusterings * args.cluster_every * MAX_EPISODE_STEPS
@@ -190,6 +216,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 def main(argv: list[str] | None = None) -> None:
     args = parse_args(argv)
+    if args.from_runs is not None:
+        started = time.monotonic()
+        rows = from_runs(args.from_runs, args.clusterings)
+        write_outputs(args, argv, rows, (time.monotonic() - started) / 60)
+        return
     torch.set_num_threads(args.threads)
     keep_freed_memory()  # as the `trama` command does
     steps = {p: expected_env_steps(args, p) for p in args.presets}
@@ -204,6 +235,11 @@ def main(argv: list[str] | None = None) -> None:
         for preset in args.presets:
             rows += run_preset(args, preset, root)
         minutes = (time.monotonic() - started) / 60
+    write_outputs(args, argv, rows, minutes)
+
+
+def write_outputs(args: argparse.Namespace, argv: list[str] | None, rows: list[dict[str, object]],
+                  minutes: float) -> None:
     text = to_csv(rows)
     summary = to_markdown(rows)
     print(text + "\n" + summary + f"\n# {minutes:.1f} min in all", flush=True)

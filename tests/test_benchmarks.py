@@ -28,3 +28,35 @@ def test_the_grucell_loop_reference_is_the_same_agent():
         q, h = plain.unroll(x, h0, "auto", extra, steps)
         torch.testing.assert_close(q_loop, q)
         torch.testing.assert_close(h_loop, h)
+
+
+def test_clustering_quality_from_runs_reports_the_rounds_each_run_logged(tmp_path, capsys):
+    import clustering_quality
+    import pytest
+    import run_factory as rf
+
+    from trama_cli import schema
+
+    ts = [100_000, 130_000, 160_000]
+    rounds = {schema.CLUSTER_ACCEPTED: (ts, [1, 0, 1]), schema.CLUSTER_CODES_IN_USE: (ts, [117, 136, 149]),
+              schema.CLUSTER_ARI: (ts, [0.38, 0.35, 0.34]), schema.CLUSTER_NMI: (ts, [0.43, 0.40, 0.39]),
+              schema.CLUSTER_SILHOUETTE: (ts, [0.4, 0.39, 0.38]), schema.TEST_RETURN_MEAN: ([0, 150_000], [0, 1])}
+    kept = {schema.CLUSTER_PRESERVED: (ts[1:], [0.95, 0.93])}
+    released = rf.write_run(tmp_path, method="trama", seed=0, label="trama-released", metrics={**rounds, **kept})
+    (released / "config.yaml").write_text((released / "config.yaml").read_text() + "preset: released\n")
+    paper = rf.write_run(tmp_path, method="trama", seed=0, label="trama-paper", metrics=rounds)
+    clustering_quality.main(["--from-runs", str(released), str(paper), "--clusterings", "2",
+                             "--out", str(tmp_path / "out")])
+    lines = (tmp_path / "out" / "clustering_quality.csv").read_text().splitlines()
+    assert lines[0].startswith("preset,round,t_env,episode,wall_s,accepted,codes_in_use,ari,nmi,labels_kept")
+    rows = [line.split(",") for line in lines[1:]]
+    assert [(r[0], r[1], r[2]) for r in rows] == [("released", "1", "100000"), ("released", "2", "130000"),
+                                                  ("paper", "1", "100000"), ("paper", "2", "130000")]
+    assert rows[1][5] == "0.0" and float(rows[1][6]) == 136 and float(rows[1][9]) == pytest.approx(0.95)
+    assert rows[2][9] == "nan"  # a first round keeps no labels from an earlier one
+    assert "| released | 2 | 130000 | no | 136 | 0.350 |" in (tmp_path / "out" / "summary.md").read_text()
+
+    qmix = rf.write_run(tmp_path, method="qmix", seed=0, metrics=rounds)
+    with pytest.raises(SystemExit, match="is a qmix run; pass TRAMA runs"):
+        clustering_quality.main(["--from-runs", str(qmix)])
+    capsys.readouterr()
