@@ -137,5 +137,5 @@ def test_status_rows_from_the_status_file_and_the_run_folders(tmp_path):
     data = json.loads(result.output)
     assert [r["state"] for r in data["runs"]] == ["interrupted", "failed"] and data["runs"][0]["eta_s"] == 18.0
     table = CliRunner().invoke(app, ["sweep", "status", str(folder.path)], env={"COLUMNS": "200"})
-    assert table.exit_code == 0 and "1,200 / 3,000" in table.output and "corrupt" in table.output
+    assert table.exit_code == 0 and "1,200/3,000" in table.output and "corrupt" in table.output
     assert Path(data["sweep"]) == folder.path

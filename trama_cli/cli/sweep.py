@@ -11,6 +11,7 @@ from pathlib import Path
 import click
 import typer
 from rich.console import Console
+from rich import box
 from rich.table import Table
 from typer.core import TyperGroup
 
@@ -123,7 +124,7 @@ def sweep_status(
     runs_dir: Path = typer.Option(Path("runs"), "--runs-dir", help="Where to look for sweep names."),
     as_json: bool = typer.Option(False, "--json", help="One JSON object {sweep, runs: [...]} for scripts, instead of the table."),
 ) -> None:
-    """Per run: state, t_env / t_max, last test return and win rate, env-steps/s, ETA; failed runs' last log line."""
+    """Per run: state, t_env/t_max, last test return and win rate, env-steps/s, ETA; failed runs' last log line."""
     from trama_cli.sweep.folder import SweepFolder, find_sweep_dir
     from trama_cli.sweep.status import status_rows
 
@@ -132,19 +133,33 @@ def sweep_status(
     if as_json:
         typer.echo(json.dumps({"sweep": str(folder.path), "runs": [r.as_dict() for r in rows]}))
         return
-    table = Table(title=str(folder.path))
-    for column in ("run", "state", "t_env / t_max", "test return", "win rate", "env-steps/s", "ETA", "last log line"):
-        table.add_column(column, overflow="fold")
+    table = Table(title=str(folder.path), box=box.SIMPLE_HEAD, pad_edge=False)
+    # Numbers never wrap (a number split over lines misreads); the run name folds; the log-line column
+    # appears only when a run failed, so the table fits an 80-column terminal.
+    table.add_column("run", overflow="fold")
+    for column in ("state", "t_env/t_max", "return", "win", "steps/s", "ETA"):
+        table.add_column(column, no_wrap=True, justify="left" if column == "state" else "right")
+    errors = any(r.error for r in rows)
+    if errors:
+        table.add_column("last log line", overflow="fold", min_width=20)
     for r in rows:
-        table.add_row(
-            r.run, r.state, f"{r.t_env:,} / {r.t_max:,}", _num(r.test_return, ".3f"), _num(r.test_won, ".2f"),
-            _num(r.env_steps_per_s, ",.0f"), _duration(r.eta_s), r.error or "",
-        )
+        cells = [r.run, r.state, f"{_steps(r.t_env)}/{_steps(r.t_max)}", _num(r.test_return, ".3f"), _num(r.test_won, ".2f"),
+                 _num(r.env_steps_per_s, ",.0f"), _duration(r.eta_s)]
+        table.add_row(*cells, *([r.error or ""] if errors else []))
     Console().print(table)
 
 
 def _num(value: float | None, fmt: str) -> str:
     return "" if value is None or math.isnan(value) else format(value, fmt)
+
+
+def _steps(n: int) -> str:
+    """495k, 1M, 1.25M; exact below 10,000 (tiny runs)."""
+    if n < 10_000:
+        return f"{n:,}"
+    if n < 1_000_000:
+        return f"{n / 1e3:.0f}k"
+    return f"{n / 1e6:.2f}".rstrip("0").rstrip(".") + "M"
 
 
 def _duration(seconds: float | None) -> str:
