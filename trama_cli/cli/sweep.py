@@ -10,8 +10,8 @@ from pathlib import Path
 
 import click
 import typer
-from rich.console import Console
 from rich import box
+from rich.console import Console
 from rich.table import Table
 from typer.core import TyperGroup
 
