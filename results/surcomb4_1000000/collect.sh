@@ -53,16 +53,26 @@ for run in "${finished[@]}"; do
   cp "$run"/eval/*.csv "$dest/eval/"
 done
 
+# Tables and figures are rebuilt whole in a scratch folder and swapped in at the end, so a failed step leaves
+# the previous ones as they were and no file of an older naming lingers.
 summaries="$here/runs/surcomb4"
-$trama table ood "$summaries" --tasks "$tasks" --reps "$reps" --out "$here/tables"
-$trama table training-time "$summaries" --out "$here/tables"
-$trama plot learning-curves "$summaries" --band std --out "$here/figures"
-$trama plot cumulative-return "$summaries" --out "$here/figures"
-$trama plot task-returns "$summaries" --band std --out "$here/figures"
+new="$here/.collect.new"
+rm -rf -- "$new"
+mkdir -p "$new/tables" "$new/figures"
+$trama table ood "$summaries" --tasks "$tasks" --reps "$reps" --out "$new/tables"
+$trama table training-time "$summaries" --out "$new/tables"
+$trama plot learning-curves "$summaries" --band std --out "$new/figures"
+$trama plot cumulative-return "$summaries" --out "$new/figures"
+$trama plot task-returns "$summaries" --band std --out "$new/figures"
 if compgen -G "$summaries/trama/*/config.yaml" > /dev/null; then  # TRAMA's predictor and clustering only
-  $trama table prediction-accuracy "$summaries" --t-env 1M --out "$here/tables"
-  $trama plot prediction-accuracy "$summaries" --t-env 1M --out "$here/figures"
-  $trama plot clustering "$summaries" --out "$here/figures"
+  $trama table prediction-accuracy "$summaries" --t-env 1M --out "$new/tables"
+  $trama plot prediction-accuracy "$summaries" --t-env 1M --out "$new/figures"
+  $trama plot clustering "$summaries" --out "$new/figures"
 fi
-python3 "$(dirname "$0")/beside_paper.py" "$here"
+python3 "$(dirname "$0")/beside_paper.py" "$new"
+for sub in tables figures; do
+  rm -rf -- "${here:?}/$sub"
+  mv "$new/$sub" "$here/$sub"
+done
+rmdir "$new"
 echo "wrote $here/tables and $here/figures from ${#finished[@]} finished runs"

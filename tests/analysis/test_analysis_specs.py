@@ -73,3 +73,11 @@ def test_ood_eval_and_the_tables_share_the_papers_row_order():
     # A task asked for but never evaluated is no row; without a SPEC: own tasks, then the rest, each sorted.
     assert task_order(episodes, {"surcomb4"}, ["ood5", ID_TOKEN]) == ["surcomb4"]
     assert task_order(episodes, {"surcomb4", "surcomb3"}) == ["surcomb3", "surcomb4", "ood1", "ood2"]
+
+
+@pytest.mark.parametrize(("t", "text"), [(1_000_349, "1M"), (1_000_000, "1M"), (2_500_000, "2.5M"), (475_403, "475k"),
+                                          (12_345, "12.3k"), (15_000, "15k"), (1_234, "1234"), (380, "380")])
+def test_table_names_round_a_last_test_past_t_max_to_the_budget(t, text):
+    from trama_cli.analysis.pred_accuracy import format_steps
+
+    assert format_steps(t) == text

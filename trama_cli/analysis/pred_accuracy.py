@@ -31,9 +31,13 @@ DEFAULT_T_ENV = (1_000_000, 3_000_000, 5_000_000)
 
 
 def format_steps(t: int) -> str:
-    """1000000 -> '1M', 2500000 -> '2.5M', 500000 -> '500k', 1234 -> '1234'."""
-    if t >= 1_000_000 and t % 100_000 == 0:
-        return f"{t / 1_000_000:g}M"
+    """1000000 -> '1M', 2500000 -> '2.5M', 500000 -> '500k', 1234 -> '1234'. A run's last test lands a few
+    hundred steps past its t_max (rounds end whole), so large values are rounded to 3 digits (1000349 -> '1M',
+    475403 -> '475k'); the CSVs keep the exact t_env."""
+    if t >= 1_000_000:
+        return f"{float(f'{t / 1_000_000:.3g}'):g}M"
+    if t >= 10_000:
+        return f"{float(f'{t / 1_000:.3g}'):g}k"
     if t >= 1_000 and t % 1_000 == 0:
         return f"{t // 1_000}k"
     return str(t)
