@@ -110,6 +110,10 @@ def test_robust_summary_iqm_and_poi(rf):
     assert poi_t.cells[("qmix", "trama")].mean == pytest.approx((0.25 + 0.0) / 2)
     assert set(frame["statistic"]) == {"iqm", "probability_of_improvement"}
     assert np.all(frame["lower"] <= frame["upper"])
+    # trama has one model: its IQM shows, its CI cells do not (a resampled single model is a point, not a CI).
+    assert iqm_t.text("IQM", "trama") != "-" and iqm_t.text("95% CI low", "trama") == "-"
+    assert iqm_t.text("95% CI high", "qmix") != "-"
+    assert "- = one model, no CI (trama)" in iqm_t.statistic
 
 
 def test_a_cell_of_one_value_shows_no_spread():

@@ -124,16 +124,22 @@ def robust_summary(models: pd.DataFrame, tasks: Sequence[str], labels: Sequence[
     matrices = {lab: m for lab, m in matrices.items() if m.size}
     what = "return" if value == "return_mean" else "win rate"
     boot = f"95% stratified-bootstrap CI, {reps} reps, tasks as strata"
+    # Resampling one model per method gives a point, not an interval: such a method's CI cells stay empty
+    # ("-") rather than show a CI of zero width.
+    single = [lab for lab, m in matrices.items() if m.shape[0] < 2]
+    note = f"; - = one model, no CI ({', '.join(single)})" if single else ""
     iqm_t = Table(
         title=f"IQM of per-model {what} over tasks",
-        statistic=f"interquartile mean over models x {len(tasks)} tasks with its {boot}",
+        statistic=f"interquartile mean over models x {len(tasks)} tasks with its {boot}{note}",
         rows=["IQM", "95% CI low", "95% CI high"], columns=list(matrices), best=None,
     )
     records = []
     for lab, m in matrices.items():
         ci = stats.stratified_bootstrap_ci(m, "iqm", reps=reps, seed=seed)
-        for row, v in (("IQM", ci.estimate), ("95% CI low", ci.lower), ("95% CI high", ci.upper)):
-            iqm_t.cells[(row, lab)] = Cell(v, n=m.shape[0])
+        iqm_t.cells[("IQM", lab)] = Cell(ci.estimate, n=m.shape[0])
+        if lab not in single:
+            iqm_t.cells[("95% CI low", lab)] = Cell(ci.lower, n=m.shape[0])
+            iqm_t.cells[("95% CI high", lab)] = Cell(ci.upper, n=m.shape[0])
         records.append(("iqm", lab, "", ci.estimate, ci.lower, ci.upper, m.shape[0], 0))
     poi_t = Table(
         title=f"Probability of improvement ({what})",
