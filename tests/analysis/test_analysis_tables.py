@@ -100,6 +100,20 @@ def test_confidence_table_only_for_trama(rf):
     assert ood.confidence_table(models[models["label"] == "qmix"], ["ood1"], set(), 0.5) is None
 
 
+def test_combination_table_splits_each_task_by_unit_combination(rf):
+    episodes = _episodes(rf)
+    # qmix model A on surcomb4: return 1 on 2c3s, 3 on 3s2z; model B: 3 and 5; trama C: 4 and 4.
+    first = episodes.groupby(["run_id", "task"]).cumcount() == 0
+    episodes["task_label"] = np.where(first, "2c3s|surrounded", "3s2z|surrounded")
+    table = ood.combination_table(episodes, ["surcomb4", "ood1"], ["trama", "qmix"], {"surcomb4"})
+    assert table.rows == ["ID (surcomb4): 2c3s|surrounded", "ID (surcomb4): 3s2z|surrounded",
+                          "ood1: 2c3s|surrounded", "ood1: 3s2z|surrounded"]
+    cell = table.cells[("ID (surcomb4): 3s2z|surrounded", "qmix")]
+    assert (cell.mean, cell.spread, cell.n) == (4.0, 1.0, 2)  # models 3 and 5, std as in the OOD tables
+    assert table.cells[("ID (surcomb4): 2c3s|surrounded", "trama")].mean == 4.0
+    assert ood.combination_table(episodes.drop(columns="task_label"), ["ood1"], ["qmix"], set()) is None
+
+
 def test_robust_summary_iqm_and_poi(rf):
     models = ood.per_model(_episodes(rf))
     iqm_t, poi_t, frame = ood.robust_summary(models, ["surcomb4", "ood1"], ["trama", "qmix"], reps=500)
@@ -123,3 +137,12 @@ def test_a_cell_of_one_value_shows_no_spread():
     assert t.text("r", "one") == "**1.860**\\*"
     assert t.text("r", "two") == "1.500±0.250"
     assert t.text("r", "two", latex=True) == "1.500$\\pm$0.250"
+
+
+def test_a_unit_combination_keeps_its_cell_in_markdown_and_latex():
+    t = Table(title="Return per unit combination", statistic="s", rows=["ood2: 5c|surrounded"], columns=["qmix"],
+              cells={("ood2: 5c|surrounded", "qmix"): Cell(1.5, 0.0, 1)})
+    row = t.to_markdown().splitlines()[-1]
+    assert row == "| ood2: 5c\\|surrounded | 1.500 |"  # one column: nothing to star
+    assert row.replace("\\|", "").count("|") == 3  # two cells
+    assert "ood2: 5c\\textbar{}surrounded & " in t.to_latex()

@@ -78,6 +78,35 @@ def ood_tables(models: pd.DataFrame, tasks: Sequence[str], labels: Sequence[str]
     }
 
 
+def combination_table(episodes: pd.DataFrame, tasks: Sequence[str], labels: Sequence[str],
+                      id_tasks: set[str]) -> Table | None:
+    """Return per unit combination within each task (rows "task: combination", columns = method labels):
+    which of a task's combinations a method wins or loses, the breakdown behind one row of the OOD table.
+    A cell is the mean ± std across models of each model's mean over its episodes of that combination.
+    None when the rows carry no combination (`task_label`)."""
+    if "task_label" not in episodes.columns or episodes["task_label"].isna().all():
+        return None
+    per = (episodes.dropna(subset=["task_label"])
+           .groupby(IDENTITY_COLUMNS + ["task", "task_label"], sort=False)
+           .agg(episodes=("return", "size"), return_mean=("return", "mean")).reset_index())
+    keys = [(t, c) for t in tasks for c in sorted(per.loc[per["task"] == t, "task_label"].astype(str).unique())]
+    rows = [f"{row_name(t, id_tasks)}: {c}" for t, c in keys]
+    table = Table(
+        title="Return per unit combination",
+        statistic=_statistic(per, "return") + " of that combination (combinations are drawn per episode, so "
+                  "the episodes per cell vary)",
+        rows=rows, columns=list(labels), row_header="task: units",
+    )
+    for (task, combo), row in zip(keys, rows, strict=True):
+        for label in labels:
+            vals = per.loc[(per["task"] == task) & (per["task_label"].astype(str) == combo)
+                           & (per["label"] == label), "return_mean"].to_numpy(dtype=float)
+            if vals.size:
+                m, sd = stats.mean_std(vals)
+                table.cells[(row, label)] = Cell(m, sd, int(vals.size))
+    return table
+
+
 def confidence_table(models: pd.DataFrame, tasks: Sequence[str], id_tasks: set[str],
                      threshold: float) -> Table | None:
     """TRAMA only: mean predictor confidence and flagged-OOD share per task (columns "<label> conf",

@@ -9,6 +9,7 @@ Outputs in one folder:
     ood_iqm_return.{csv,md,tex}           IQM over models x tasks with a stratified-bootstrap 95% CI
     ood_poi_return.{csv,md,tex}           probability of improvement between methods
     ood_intervals.csv                     every IQM / P(X>Y) interval, return and win rate
+    ood_combinations.{csv,md,tex}         return per unit combination within each task (rows carry task_label)
     ood_confidence.{csv,md,tex} + .png    TRAMA only: predictor confidence and flagged-OOD share, box plot
     ood_confidence_episodes.csv           the per-episode values behind the box plot
 """
@@ -76,6 +77,9 @@ def write_ood_report(episodes: pd.DataFrame, out_dir: Path, *, tasks: Sequence[s
             paths += write_table(poi_t, out_dir, f"ood_poi_{short}")
     write_csv_atomic(out_dir / "ood_intervals.csv", pd.concat(intervals, ignore_index=True))
     paths.append(out_dir / "ood_intervals.csv")
+    combos = ood.combination_table(episodes, tasks, labels, id_tasks)
+    if combos is not None:
+        paths += write_table(combos, out_dir, "ood_combinations")
     conf = ood.confidence_table(models, tasks, id_tasks, threshold)
     if conf is not None:
         paths += write_table(conf, out_dir, "ood_confidence")

@@ -88,17 +88,21 @@ class Table:
         return df
 
     def to_markdown(self) -> str:
-        head = [self.row_header] + self.columns
+        def esc(s: str) -> str:  # a unit combination such as "3s2z|surrounded" must not split its cell
+            return s.replace("|", "\\|")
+
+        head = [esc(h) for h in [self.row_header, *self.columns]]
         lines = [f"**{self.title}** — {self.statistic}{self.best_note()}.", ""]
         lines.append("| " + " | ".join(head) + " |")
         lines.append("|" + "|".join(["---"] + [":-:"] * len(self.columns)) + "|")
         for r in self.rows:
-            lines.append("| " + " | ".join([r] + [self.text(r, c) for c in self.columns]) + " |")
+            lines.append("| " + " | ".join([esc(r)] + [self.text(r, c) for c in self.columns]) + " |")
         return "\n".join(lines) + "\n"
 
     def to_latex(self) -> str:
         def esc(s: str) -> str:
             s = s.replace("\\", "\\textbackslash{}").replace("_", "\\_").replace("&", "\\&").replace("%", "\\%")
+            s = s.replace("|", "\\textbar{}")
             return s.replace("±", "$\\pm$").replace("*", "$^*$").replace("<", "$<$").replace(">", "$>$")
 
         lines = [
