@@ -149,3 +149,20 @@ def test_the_ray_engine_gives_the_local_engines_rows(finished_sweep, references,
     for key in ("surcomb4/vdn/vdn_seed0", "surcomb4/vdn/vdn_seed1"):
         assert comparable(runs / key / "metrics.csv") == comparable(finished_sweep[0] / key / "metrics.csv")
         assert comparable(runs / key / "metrics.csv") == references[key]
+
+
+@pytest.mark.skipif(not Path("/proc/self/autogroup").exists(), reason="Linux autogroup scheduling only")
+def test_a_niced_sweep_keeps_its_runs_niced_in_their_new_sessions():
+    # Each run starts a session of its own (so a stop reaches its whole process group); under autogroup
+    # scheduling that session's group would start at nice 0 and compete with the user's work as an equal.
+    code = ("import os, subprocess, sys; from trama_cli.sweep.engines import child_setup; os.nice(5); "
+            "setup = child_setup if sys.argv[1] == 'setup' else None; "
+            "print(subprocess.run(['cat', '/proc/self/autogroup'], start_new_session=True, preexec_fn=setup, "
+            "capture_output=True, text=True).stdout.strip())")
+
+    def child_group(mode: str) -> str:
+        done = subprocess.run([sys.executable, "-c", code, mode], capture_output=True, text=True)
+        assert done.returncode == 0, done.stderr
+        return done.stdout.strip()
+    assert child_group("setup").endswith("nice 5")
+    assert child_group("plain").endswith("nice 0")  # what the runs got before

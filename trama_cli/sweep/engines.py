@@ -68,7 +68,26 @@ def train_command(args: Sequence[str]) -> list[str]:
     return [sys.executable, "-m", "trama_cli.cli.app", "train", *args]
 
 
-def _die_with_parent() -> None:  # runs in the child between fork and exec
+def child_setup() -> None:
+    """Runs in a run's process between fork and exec (after its new session starts)."""
+    _keep_niceness()
+    _die_with_parent()
+
+
+def _keep_niceness() -> None:
+    # Linux's autogroup scheduling weighs sessions before processes, and a new session's group starts at
+    # nice 0 whatever the process's own nice: without this, the runs of `nice trama sweep` would compete
+    # with the user's work as equals.
+    niceness = os.nice(0)
+    if niceness > 0:
+        try:
+            with open("/proc/self/autogroup", "w") as f:
+                f.write(str(niceness))
+        except OSError:
+            pass  # no autogroup (other kernels, containers): the process's own nice is what counts
+
+
+def _die_with_parent() -> None:
     parent = os.getppid()
     try:
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
@@ -87,7 +106,7 @@ def spawn_train(args: Sequence[str], threads: int, log_path: Path, pass_fds: Seq
         return subprocess.Popen(
             train_command(args), stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
             env=child_env(threads), start_new_session=True, pass_fds=tuple(pass_fds),
-            preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None,
+            preexec_fn=child_setup if sys.platform.startswith("linux") else None,
         )
 
 
