@@ -81,3 +81,10 @@ def test_table_names_round_a_last_test_past_t_max_to_the_budget(t, text):
     from trama_cli.analysis.pred_accuracy import format_steps
 
     assert format_steps(t) == text
+
+
+def test_a_span_of_runs_that_all_reached_the_budget_is_the_budget():
+    from trama_cli.analysis.pred_accuracy import format_span
+
+    assert format_span(1_000_030, 1_000_349) == "1M"
+    assert format_span(100_000, 1_000_349) == "100k-1M"

@@ -10,7 +10,7 @@ import numpy as np
 import pandas as pd
 
 from trama_cli.analysis import stats
-from trama_cli.analysis.pred_accuracy import format_steps
+from trama_cli.analysis.pred_accuracy import format_span
 from trama_cli.analysis.runs_index import Run, config_groups, recorded_time, warn
 from trama_cli.analysis.tables import Cell, Table
 from trama_cli.errors import UserError
@@ -76,8 +76,7 @@ def training_time_table(runs: Sequence[Run]) -> Table:
     row_of = {}
     for task, sub in df.groupby("task", sort=False):
         lo, hi = int(sub["t_env"].min()), int(sub["t_env"].max())
-        span = format_steps(hi) if lo == hi else f"{format_steps(lo)}-{format_steps(hi)}"
-        row_of[task] = f"{task} ({span})"
+        row_of[task] = f"{task} ({format_span(lo, hi)})"
     n = df.groupby(["task", "label"]).size()
     table = Table(
         title="Training time per model (hours)",

@@ -43,6 +43,12 @@ def format_steps(t: int) -> str:
     return str(t)
 
 
+def format_span(low: int, high: int) -> str:
+    """'1M' for runs that all ended near 1M (1000030 and 1000349), '100k-1M' for runs of different lengths."""
+    a, b = format_steps(low), format_steps(high)
+    return a if a == b else f"{a}-{b}"
+
+
 def accuracy_frame(runs: Sequence[Run], t_targets: Sequence[int] = DEFAULT_T_ENV,
                    t_episodes: Sequence[int] = schema.PRED_ACC_TIMESTEPS) -> pd.DataFrame:
     """Long frame: task, label, t_env_target, t_env_used (per run, ';'-joined), t_episode, mean, std, n_runs.
@@ -78,7 +84,7 @@ def accuracy_frame(runs: Sequence[Run], t_targets: Sequence[int] = DEFAULT_T_ENV
 def used_steps(t_env_used: pd.Series) -> str:
     """The logged t_env behind some rows (each a ';'-joined run list), e.g. "15k" or "15k-20k"."""
     used = sorted({int(u) for us in t_env_used for u in str(us).split(";")})
-    return format_steps(used[0]) if len(used) == 1 else f"{format_steps(used[0])}-{format_steps(used[-1])}"
+    return format_span(used[0], used[-1])
 
 
 def _row(rec: pd.Series, multi_label: bool) -> str:
