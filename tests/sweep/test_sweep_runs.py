@@ -166,3 +166,28 @@ def test_a_niced_sweep_keeps_its_runs_niced_in_their_new_sessions():
         return done.stdout.strip()
     assert child_group("setup").endswith("nice 5")
     assert child_group("plain").endswith("nice 0")  # what the runs got before
+
+
+def test_stopping_runs_signals_each_once():
+    # `trama train` takes a second SIGTERM as "stop now, without the checkpoint"; the engine must send one,
+    # also while the run is still finishing its round (poll() None) when the engine waits for it.
+    from trama_cli.sweep.engines import LocalEngine
+
+    class Run:
+        def __init__(self) -> None:
+            self.signals: list[int] = []
+
+        def poll(self) -> None:
+            return None
+
+        def send_signal(self, sig: int) -> None:
+            self.signals.append(sig)
+
+        def wait(self, timeout: float | None = None) -> int:
+            return 0
+
+    engine = LocalEngine(parallel=2, threads=1)
+    engine.procs = {"a": Run(), "b": Run()}
+    runs = list(engine.procs.values())
+    engine.stop(grace_s=10)
+    assert [r.signals for r in runs] == [[signal.SIGTERM], [signal.SIGTERM]]

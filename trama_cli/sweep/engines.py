@@ -114,6 +114,12 @@ def stop_process(proc: subprocess.Popen, grace_s: float) -> int:
     """SIGTERM (the run checkpoints and exits), then SIGKILL after `grace_s`."""
     if proc.poll() is None:
         proc.send_signal(signal.SIGTERM)
+    return reap(proc, grace_s)
+
+
+def reap(proc: subprocess.Popen, grace_s: float) -> int:
+    """Wait for a run told to stop; SIGKILL after `grace_s`. Never a second SIGTERM: to `trama train` a
+    second signal means "stop now, without the checkpoint", which would lose the steps since the last one."""
     try:
         return proc.wait(timeout=grace_s)
     except subprocess.TimeoutExpired:
@@ -183,7 +189,7 @@ class LocalEngine:
                 proc.send_signal(signal.SIGTERM)
         deadline = time.monotonic() + grace_s
         for proc in self.procs.values():
-            stop_process(proc, max(deadline - time.monotonic(), 0.0))
+            reap(proc, max(deadline - time.monotonic(), 0.0))
         self.procs.clear()
 
 
