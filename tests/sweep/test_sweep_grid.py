@@ -139,3 +139,21 @@ def test_status_rows_from_the_status_file_and_the_run_folders(tmp_path):
     table = CliRunner().invoke(app, ["sweep", "status", str(folder.path)], env={"COLUMNS": "200"})
     assert table.exit_code == 0 and "1,200/3,000" in table.output and "corrupt" in table.output
     assert Path(data["sweep"]) == folder.path
+
+
+def test_the_status_table_keeps_each_run_on_one_line_of_an_80_column_terminal():
+    from rich.console import Console
+
+    from trama_cli.cli.sweep import status_table
+    from trama_cli.sweep.status import StatusRow
+
+    names = ["surcomb4/qplex/qplex_seed0", "resurcomb4/trama-released/trama-released_seed3"]
+    rows = [StatusRow(run=name, state="running", t_env=628_431, t_max=1_000_000, test_return=1.6453, test_won=0.44,
+                      env_steps_per_s=1436.2, eta_s=1260.0, attempts=1, error=None, path="") for name in names]
+    console = Console(width=80, record=True)
+    console.print(status_table("/root/trama-runs/surcomb4_1M/sweeps/baselines_seeds01-ce4d5578", rows))
+    lines = console.export_text().splitlines()
+    assert any(names[0] in line and "628k/1M" in line and "1.645" in line and "21 min" in line for line in lines)
+    # A name too long for the width folds, but the numbers of its row stay whole on its first line.
+    assert any("1,436" in line and "0.44" in line and "628k/1M" in line for line in lines if "resurcomb4" in line)
+    assert max(len(line) for line in lines) <= 80

@@ -124,7 +124,7 @@ def sweep_status(
     runs_dir: Path = typer.Option(Path("runs"), "--runs-dir", help="Where to look for sweep names."),
     as_json: bool = typer.Option(False, "--json", help="One JSON object {sweep, runs: [...]} for scripts, instead of the table."),
 ) -> None:
-    """Per run: state, t_env/t_max, last test return and win rate, env-steps/s, ETA; failed runs' last log line."""
+    """Per run: state, t_env of t_max, last test return and win rate, env-steps/s, ETA; failed runs' last log line."""
     from trama_cli.sweep.folder import SweepFolder, find_sweep_dir
     from trama_cli.sweep.status import status_rows
 
@@ -133,11 +133,16 @@ def sweep_status(
     if as_json:
         typer.echo(json.dumps({"sweep": str(folder.path), "runs": [r.as_dict() for r in rows]}))
         return
-    table = Table(title=str(folder.path), box=box.SIMPLE_HEAD, pad_edge=False)
-    # Numbers never wrap (a number split over lines misreads); the run name folds; the log-line column
-    # appears only when a run failed, so the table fits an 80-column terminal.
+    Console().print(status_table(str(folder.path), rows))
+
+
+def status_table(title: str, rows: list) -> Table:
+    """The sweep's runs, one line each on an 80-column terminal for the usual task/method/run names."""
+    # Numbers never wrap (a number split over lines misreads); the run name folds only when it must; the
+    # log-line column appears only when a run failed.
+    table = Table(title=title, box=box.SIMPLE_HEAD, pad_edge=False, collapse_padding=True)
     table.add_column("run", overflow="fold")
-    for column in ("state", "t_env/t_max", "return", "win", "steps/s", "ETA"):
+    for column in ("state", "t_env", "return", "win", "steps/s", "ETA"):
         table.add_column(column, no_wrap=True, justify="left" if column == "state" else "right")
     errors = any(r.error for r in rows)
     if errors:
@@ -146,7 +151,7 @@ def sweep_status(
         cells = [r.run, r.state, f"{_steps(r.t_env)}/{_steps(r.t_max)}", _num(r.test_return, ".3f"), _num(r.test_won, ".2f"),
                  _num(r.env_steps_per_s, ",.0f"), _duration(r.eta_s)]
         table.add_row(*cells, *([r.error or ""] if errors else []))
-    Console().print(table)
+    return table
 
 
 def _num(value: float | None, fmt: str) -> str:
