@@ -45,6 +45,9 @@ PRESETS: dict[str, Preset] = {
             "trama.classifier_batch_size": 32,
             "trama.cluster_min_distinct": 3,
             "mixer.attention_reg_coef": 0.001,
+            # Left at ours on purpose (README, "Presets"): trama.classifier_inputs (the code's is "raw"; the 1M
+            # experiment's released runs predate the option and must pool with later ones) and batch_envs
+            # (the code's is 1; 8 is 8x fewer simulator calls for the same updates per episode).
         },
     ),
 }

@@ -87,3 +87,14 @@ def test_optimality_gap_hand_values_and_bootstrap_aggregate():
     assert stats.optimality_gap(np.array([2.0, 0.0]), gamma=1.0) == pytest.approx(0.5)  # scores above gamma clip
     ci = stats.stratified_bootstrap_ci(wins, "optimality_gap", reps=500)
     assert ci.estimate == pytest.approx(stats.optimality_gap(wins)) and ci.lower <= ci.estimate <= ci.upper
+
+
+def test_probability_of_improvement_in_chunks_equals_one_pass():
+    # 20 x 20 runs over 6 tasks gives chunks of 833 reps: the chunked CI is the one of a single pass.
+    rng = np.random.default_rng(3)
+    x, y = rng.normal(0.3, 1, (20, 6)), rng.normal(0, 1, (20, 6))
+    got = stats.probability_of_improvement(x, y, reps=2_000, seed=5)
+    gen = np.random.default_rng(5)
+    xd, yd = stats.stratified_draws(x, 2_000, gen), stats.stratified_draws(y, 2_000, gen)
+    values = stats._poi(xd, yd)
+    assert [got.lower, got.upper] == pytest.approx(np.quantile(values, [0.025, 0.975]), rel=1e-12)

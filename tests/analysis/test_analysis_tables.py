@@ -123,11 +123,16 @@ def test_robust_summary_iqm_and_poi(rf):
     assert poi_t.cells[("trama", "qmix")].mean == pytest.approx((0.75 + 1.0) / 2)
     assert poi_t.cells[("qmix", "trama")].mean == pytest.approx((0.25 + 0.0) / 2)
     assert set(frame["statistic"]) == {"iqm", "probability_of_improvement"}
-    assert np.all(frame["lower"] <= frame["upper"])
+    assert np.all(frame["lower"].dropna() <= frame["upper"].dropna())
     # trama has one model: its IQM shows, its CI cells do not (a resampled single model is a point, not a CI).
     assert iqm_t.text("IQM", "trama") != "-" and iqm_t.text("95% CI low", "trama") == "-"
     assert iqm_t.text("95% CI high", "qmix") != "-"
     assert "- = one model, no CI (trama)" in iqm_t.statistic
+    # The CSV agrees: no zero-width interval for a single model, in the IQM or in any P(X > Y) it is part of.
+    single = frame[(frame["a"] == "trama") | (frame["b"] == "trama")]
+    assert len(single) == 3 and single[["lower", "upper"]].isna().all().all()
+    qmix_iqm = frame[(frame["statistic"] == "iqm") & (frame["a"] == "qmix")].iloc[0]
+    assert qmix_iqm["lower"] < 1.5 < qmix_iqm["upper"] and (frame["reps"] == 500).all()
 
 
 def test_a_cell_of_one_value_shows_no_spread():

@@ -31,6 +31,19 @@ def test_separates_well_separated_clusters_on_held_out_points() -> None:
         assert loss < 0.15
 
 
+def test_raw_inputs_reach_the_network_unscaled_as_in_the_released_code() -> None:
+    from trama_cli.trama.config import TramaConfig
+
+    x, y = blobs(1024, seed=0, scale=0.1)  # mean embeddings: codebook-sized values
+    raw = ClassifierTrainer.from_config(TramaConfig(classifier_inputs="raw"), seed=0)
+    standardised = ClassifierTrainer.from_config(TramaConfig(), seed=0)
+    raw.fit(x, y, n_cl=4)
+    standardised.fit(x, y, n_cl=4)
+    assert torch.equal(raw.model(x), raw.model.net(x))  # no scaling between the input and the MLP
+    assert not torch.allclose(standardised.model(x), standardised.model.net(x))
+    assert (raw.predict(x) == y).float().mean() >= 0.95
+
+
 def test_minibatch_schedule_of_the_released_code_also_learns() -> None:
     x, y = blobs(256, seed=0)
     trainer = ClassifierTrainer(4, epochs=None, batch_size=32, seed=0)  # floor(256/32) = 8 epochs

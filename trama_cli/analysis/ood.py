@@ -7,6 +7,7 @@ and `run_id` added. Each model (run) is first averaged over its episodes; a cell
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -147,7 +148,8 @@ def robust_summary(models: pd.DataFrame, tasks: Sequence[str], labels: Sequence[
     """IQM over models x tasks with a stratified-bootstrap 95% CI per label, and P(row > column).
 
     Returns (IQM table, probability-of-improvement table, long frame of every interval:
-    statistic, a, b, estimate, lower, upper, n_runs_a, n_runs_b).
+    statistic, value, a, b, estimate, lower, upper, n_runs_a, n_runs_b, reps). Both statistics resample
+    `reps` times. An interval needs two models on each side it resamples: with one, its bounds are NaN.
     """
     matrices = {lab: score_matrix(models, lab, tasks, value) for lab in labels}
     matrices = {lab: m for lab, m in matrices.items() if m.size}
@@ -169,21 +171,24 @@ def robust_summary(models: pd.DataFrame, tasks: Sequence[str], labels: Sequence[
         if lab not in single:
             iqm_t.cells[("95% CI low", lab)] = Cell(ci.lower, n=m.shape[0])
             iqm_t.cells[("95% CI high", lab)] = Cell(ci.upper, n=m.shape[0])
-        records.append(("iqm", lab, "", ci.estimate, ci.lower, ci.upper, m.shape[0], 0))
+        lower, upper = (math.nan, math.nan) if lab in single else (ci.lower, ci.upper)
+        records.append(("iqm", lab, "", ci.estimate, lower, upper, m.shape[0], 0))
     poi_t = Table(
         title=f"Probability of improvement ({what})",
         statistic="P(row method > column method) between models, averaged over tasks; "
-                  "the CSV beside it holds the 95% stratified-bootstrap CIs",
+                  f"the CSV beside it holds the {boot}, each method resampled on its own",
         rows=list(matrices), columns=list(matrices), row_header="P(row > col)", best=None,
     )
     for a, ma in matrices.items():
         for b, mb in matrices.items():
             if a != b:
-                ci = stats.probability_of_improvement(ma, mb, seed=seed)
+                ci = stats.probability_of_improvement(ma, mb, reps=reps, seed=seed)
                 poi_t.cells[(a, b)] = Cell(ci.estimate, n=ma.shape[0])
-                records.append(("probability_of_improvement", a, b, ci.estimate, ci.lower, ci.upper,
+                lower, upper = (math.nan, math.nan) if {a, b} & set(single) else (ci.lower, ci.upper)
+                records.append(("probability_of_improvement", a, b, ci.estimate, lower, upper,
                                 ma.shape[0], mb.shape[0]))
     frame = pd.DataFrame.from_records(
         records, columns=["statistic", "a", "b", "estimate", "lower", "upper", "n_runs_a", "n_runs_b"])
     frame.insert(1, "value", what)
+    frame["reps"] = reps
     return iqm_t, poi_t, frame

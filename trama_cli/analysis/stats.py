@@ -146,7 +146,10 @@ def probability_of_improvement(
     rng = np.random.default_rng(seed)
     xd = stratified_draws(xm, reps, rng)
     yd = stratified_draws(ym, reps, rng)
-    values = _poi(xd, yd)
+    # In chunks: the pairwise comparison of one chunk is [chunk, N, M, K], which at 50k reps and tens of
+    # runs per method would otherwise take gigabytes.
+    chunk = max(1, 2_000_000 // (xm.shape[0] * ym.shape[0] * xm.shape[1]))
+    values = np.concatenate([_poi(xd[i:i + chunk], yd[i:i + chunk]) for i in range(0, reps, chunk)])
     alpha = (1.0 - confidence) / 2.0
     lo, hi = np.quantile(values, [alpha, 1.0 - alpha])
     return Interval(point, float(lo), float(hi))

@@ -45,9 +45,11 @@ class ClassifierTrainer:
         lr: float = 1e-3,
         epochs: int | None = None,
         batch_size: int | None = 32,
+        standardise: bool = True,
         seed: int = 0,
     ) -> None:
         self.latent_dim, self.lr, self.epochs, self.batch_size = latent_dim, lr, epochs, batch_size
+        self.standardise = standardise
         self.seed = seed
         self.model: TrajectoryClassifier | None = None  # None until the first clustering
         self.optimizer: torch.optim.Adam | None = None
@@ -60,6 +62,7 @@ class ClassifierTrainer:
             lr=cfg.classifier_lr,
             epochs=cfg.classifier_epochs,
             batch_size=cfg.classifier_batch_size,
+            standardise=cfg.classifier_inputs == "standardised",
             seed=seed,
         )
 
@@ -93,7 +96,8 @@ class ClassifierTrainer:
         M = x.shape[0]
         batch = M if self.batch_size is None else min(self.batch_size, M)
         epochs = self.epochs if self.epochs is not None else max(1, M // batch)
-        self.model.set_input_stats(x)
+        if self.standardise:
+            self.model.set_input_stats(x)
         gen = torch.Generator().manual_seed(self.seed * 7919 + self.n_fits)
         self.n_fits += 1
         self.model.train()

@@ -29,6 +29,7 @@ _CHOICES: dict[str, tuple[str, ...]] = {
     "unlabelled_coverage": ("random_class", "jt"),
     "predictor_loss_reduction": ("episode_sum", "mean"),
     "class_repr": ("mlp", "one_hot"),
+    "classifier_inputs": ("standardised", "raw"),
 }
 
 
@@ -156,6 +157,13 @@ class TramaConfig:
     classifier_batch_size: int | None = 32
     """Minibatch size for f_psi (released code: 32, the RL batch size; the paper is silent); None = all M
     samples in every step."""
+
+    classifier_inputs: str = "standardised"
+    """"standardised": f_psi sees each embedding dimension centred and scaled by the (mean, std) of the M
+    embeddings it is fitted on (ours; sum embeddings grow with episode length and would saturate the ReLU
+    MLP); "raw": the embeddings as they are (released code). The paper is silent. `--preset released`
+    keeps "standardised" so that the 1M experiment's released runs, made before this option, pool with
+    later ones; `--set trama.classifier_inputs=raw` is the code's."""
 
     # --- trajectory-class predictor pi_zeta and representation f_g ----------------------------------
     predictor_hidden_dim: int = 64
