@@ -60,3 +60,40 @@ def test_clustering_quality_from_runs_reports_the_rounds_each_run_logged(tmp_pat
     with pytest.raises(SystemExit, match="is a qmix run; pass TRAMA runs"):
         clustering_quality.main(["--from-runs", str(qmix)])
     capsys.readouterr()
+
+
+def test_classifier_inputs_compares_both_modes_on_a_runs_buffer(tmp_path, capsys):
+    import classifier_inputs
+    import pytest
+    from typer.testing import CliRunner
+
+    from trama_cli.cli.app import app
+
+    # Classes a unit apart far from the origin: raw inputs saturate f_psi's ReLUs, standardised ones do not.
+    g = torch.Generator().manual_seed(0)
+    y = torch.randint(4, (640,), generator=g)
+    x = torch.tensor([[0.0, 0, 0, 0], [1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 1]])[y] + 0.1 * torch.randn(640, 4, generator=g)
+    rows = classifier_inputs.compare(x + 100, y, 4, {"classifier_batch_size": 32}, seeds=1)
+    accuracy = {r["inputs"]: r["accuracy"] for r in rows}
+    assert accuracy["standardised"] == 1.0 and accuracy["raw"] < 0.5
+
+    small = ["--set", "test.episodes=2", "--set", "learner.batch_size_episodes=4", "--set", "buffer.capacity_episodes=12",
+             "--set", "trama.n_codes=32", "--set", "trama.cluster_start_t_env=0", "--set", "trama.cluster_min_samples=8",
+             "--set", "trama.classifier_epochs=5", "--set", "test.interval_steps=100000"]
+    for method in ("trama", "qmix"):
+        result = CliRunner().invoke(app, ["train", "surcomb3", "--method", method, "--t-max", "300", "--batch-envs", "4",
+                                          "--runs-dir", str(tmp_path / "runs"), *small])
+        assert result.exit_code == 0, result.output
+    run = tmp_path / "runs" / "surcomb3" / "trama" / "trama_seed0"
+    embeddings, cfg, t_env = classifier_inputs.run_embeddings(run)
+    latest = run / "checkpoints" / str(t_env)
+    stored = int(torch.load(latest / "buffer.pt", weights_only=True)["size"])
+    assert t_env >= 300 and stored >= 8  # the latest checkpoint, and every episode its buffer holds
+    assert embeddings.shape == (stored, cfg["trama"]["latent_dim"])
+    classifier_inputs.main([str(run), "--seeds", "2", "--out", str(tmp_path / "out")])
+    frame = (tmp_path / "out" / "classifier_inputs.csv").read_text().splitlines()
+    assert frame[0] == "run,t_env,embedding,n,inputs,seed,accuracy,train_loss,fit_s" and len(frame) == 1 + 2 * 2
+    assert "| trama_seed0 |" in (tmp_path / "out" / "summary.md").read_text()
+    with pytest.raises(SystemExit, match="is a qmix run"):
+        classifier_inputs.main([str(tmp_path / "runs" / "surcomb3" / "qmix" / "qmix_seed0")])
+    capsys.readouterr()
