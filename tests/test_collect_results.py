@@ -101,3 +101,19 @@ def test_bad_arguments_exit_2(tmp_path):
     assert res.returncode == 2 and "unknown argument '--bogus'" in res.stderr
     res = collect(tmp_path / "nowhere", tmp_path)
     assert res.returncode == 2 and "no sweeps under" in res.stderr
+
+
+def test_beside_paper_sets_each_trama_label_beside_the_papers_accuracy(tmp_path):
+    sys.path.insert(0, str(SCRIPT.parent))
+    import beside_paper
+
+    (tmp_path / "tables").mkdir()
+    rows = [{"table": "Accuracy of trajectory class prediction (t_env=1M)", "statistic": "s", "row": f"surcomb4 ({label})",
+             "column": f"t_episode={t}", "mean": mean, "spread": 0.01, "n": n, "best": False}
+            for label, mean, n in (("trama-released", 0.78, 2), ("trama", 0.46, 1)) for t in (0, 10)]
+    pd.DataFrame(rows).to_csv(tmp_path / "tables" / "prediction_accuracy_1M.csv", index=False)
+    text = beside_paper.main(tmp_path).read_text()
+    head = "| t_episode | trama-released t_env=1M (ours) | TRAMA (paper) | trama t_env=1M (ours) | TRAMA (paper) |"
+    assert head in text
+    assert "| t_episode=0 | 0.780 ± 0.010 (n=2) | 0.766 ± 0.085 | 0.460 (n=1) | 0.766 ± 0.085 |" in text
+    assert beside_paper.accuracy_label("surcomb4") == "trama" and beside_paper.accuracy_label("ood1 (trama)") is None

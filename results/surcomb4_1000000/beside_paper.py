@@ -28,6 +28,15 @@ def paper_method(label: str) -> str | None:
     return head if head in PAPER_METHOD else None
 
 
+def accuracy_label(row: str) -> str | None:
+    """The TRAMA label of a prediction-accuracy row of surcomb4 ("surcomb4" alone: the only label, trama)."""
+    if row == "surcomb4":
+        return "trama"
+    if row.startswith("surcomb4 (") and row.endswith(")"):
+        return row[len("surcomb4 ("):-1]
+    return None
+
+
 def cell(mean: str, spread: str, n: str) -> str:
     text = f"{float(mean):.3f}"
     if n and int(float(n)) > 1:
@@ -74,9 +83,11 @@ def main(results: Path) -> Path:
             out += ours_vs_paper(ours, paper, table, rows, f"{title} of OOD tests")
     accuracy = sorted(tables.glob("prediction_accuracy_*.csv"))
     if accuracy:
-        # rows: t_episode; one column, named by the t_env the values come from (the nearest logged to 1M)
-        ours = [dict(r, row=r["column"], column="trama " + r["table"].split("(")[-1].rstrip(")"))
-                for r in read(accuracy[-1]) if r["row"] == "surcomb4"]
+        # rows: t_episode; a column per label, named by the t_env its values come from (the nearest logged to
+        # 1M). The table's rows are "surcomb4" for one TRAMA label and "surcomb4 (LABEL)" for several.
+        at = read(accuracy[-1])
+        ours = [dict(r, row=r["column"], column=f"{label} " + r["table"].split("(")[-1].rstrip(")"))
+                for r in at for label in [accuracy_label(r["row"])] if label is not None]
         rows = list(dict.fromkeys(r["row"] for r in ours))
         out += ours_vs_paper(ours, paper, "prediction_accuracy", rows,
                              "Accuracy of trajectory class prediction on surcomb4 (paper: SurComb4 at t_env = 1M)",
