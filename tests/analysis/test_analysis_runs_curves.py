@@ -113,3 +113,29 @@ def test_task_max_return_from_registry():
     assert task_max_return("surcomb4") == pytest.approx(250 * 20 / 1030)
     assert task_max_return("ood2") == pytest.approx(250 * 20 / 1000)
     assert task_max_return("p5_vs_5") == 20.0
+
+
+def test_a_t_env_axis_reads_in_steps_as_people_write_them():
+    from trama_cli.analysis.curves import Curve
+    from trama_cli.analysis.figures import curves_figure
+    from trama_cli.analysis.step_labels import step_tick
+
+    t = np.linspace(0, 1_000_349, 11)
+    curve = Curve(t, t / 1e6, t / 1e6 - 0.1, t / 1e6 + 0.1, n_runs=2, band="std")
+    fig = curves_figure([[("Test return", "return", {"qmix": curve})]])
+    fig.canvas.draw()
+    ax = fig.axes[0]
+    labels = [label.get_text() for label in ax.get_xticklabels()]
+    assert "1M" in labels and "200k" in labels and "0" in labels
+    assert ax.xaxis.get_offset_text().get_text() == ""  # no "1e6" under the axis
+    assert (step_tick(1_500_000), step_tick(-200_000)) == ("1.5M", "")
+
+
+def test_a_method_keeps_its_colour_whichever_other_groups_a_figure_shows():
+    from trama_cli.analysis.figures import label_colours
+
+    both = label_colours(["qmix", "qplex", "trama-released", "trama"])
+    alone = label_colours(["trama-released", "trama"])
+    assert both["trama-released"] == alone["trama-released"] and both["trama"] == alone["trama"]
+    mixed = label_colours(["trama n_cl=6", "qmix", "trama n_cl=2"])
+    assert mixed["qmix"] == both["qmix"] and len(set(mixed.values())) == 3  # the splits take unused colours

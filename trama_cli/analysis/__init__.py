@@ -12,5 +12,6 @@ tables       Table -> CSV, Markdown, LaTeX, best per row marked *, statistic sta
 ood, ood_report      OOD tables, predictor confidence / flagged-OOD share, IQM and P(X>Y) summaries
 plots, pred_accuracy, embedding, cost_tables   the `trama plot` / `trama table` kinds
 figures, outputs     matplotlib figures (Agg, no pyplot) and atomic writers
+step_labels          env-step counts as 1M / 475k, in table names, row labels and t_env axis ticks
 cluster_report       `trama cluster`: greedy episodes of a TRAMA run, embedded, clustered and written
 """

@@ -10,8 +10,8 @@ import numpy as np
 import pandas as pd
 
 from trama_cli.analysis import stats
-from trama_cli.analysis.pred_accuracy import format_span
 from trama_cli.analysis.runs_index import Run, config_groups, recorded_time, warn
+from trama_cli.analysis.step_labels import format_span
 from trama_cli.analysis.tables import Cell, Table
 from trama_cli.errors import UserError
 

@@ -14,9 +14,11 @@ import numpy as np
 import pandas as pd
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
+from matplotlib.ticker import FuncFormatter
 
 from trama_cli.analysis.curves import BANDS, Curve
 from trama_cli.analysis.outputs import save_figure_atomic
+from trama_cli.analysis.step_labels import step_tick
 
 
 def save(fig: Figure, out_dir: Path, stem: str, *, pdf: bool = False) -> Path:
@@ -24,6 +26,21 @@ def save(fig: Figure, out_dir: Path, stem: str, *, pdf: bool = False) -> Path:
     path = out_dir / f"{stem}.{'pdf' if pdf else 'png'}"
     save_figure_atomic(fig, path)
     return path
+
+
+# The methods and the released preset keep one colour in every figure, whichever of them a figure shows, so
+# figures of one results folder read together; other groups (ablations, config splits) take the colours left.
+FIXED_COLOURS = {"qmix": "C0", "qplex": "C1", "trama-released": "C2", "trama": "C3", "vdn": "C4", "emc": "C5",
+                 "lagma": "C6", "qplex-released": "C7"}
+
+
+def label_colours(names: Sequence[str]) -> dict[str, str]:
+    """Matplotlib colour per group name: the fixed one of a plain method label, else the next unused."""
+    colour = {n: FIXED_COLOURS[n] for n in names if n in FIXED_COLOURS}
+    free = [f"C{i}" for i in range(10) if f"C{i}" not in colour.values()] or [f"C{i}" for i in range(10)]
+    for i, n in enumerate(n for n in names if n not in colour):
+        colour[n] = free[i % len(free)]
+    return colour
 
 
 def curves_figure(
@@ -34,7 +51,7 @@ def curves_figure(
     per name across panels lets a single legend serve them all."""
     n_rows, n_cols = len(grid), max(len(r) for r in grid)
     names = list(dict.fromkeys(name for panels in grid for _, _, curves in panels for name in curves))
-    colour = {name: f"C{i % 10}" for i, name in enumerate(names)}
+    colour = label_colours(names)
     n_runs: dict[str, set[int]] = {name: set() for name in names}
     band_names: set[str] = set()
     ncol = min(len(names), 2 if n_cols == 1 else 3) or 1
@@ -51,6 +68,8 @@ def curves_figure(
                 band_names.add(BANDS[c.band])
             ax.set_title(panel_title)
             ax.set_xlabel(xlabel)
+            if xlabel == "t_env":
+                ax.xaxis.set_major_formatter(FuncFormatter(step_tick))
             ax.set_ylabel(ylabel)
             ax.grid(alpha=0.3)
         for ax in axes[row][len(panels):]:  # rows of different widths (e.g. tasks with fewer unit combinations)

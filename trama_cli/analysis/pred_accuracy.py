@@ -25,28 +25,10 @@ from trama_cli.analysis.runs_index import (
     read_metrics,
     trama_runs,
 )
+from trama_cli.analysis.step_labels import format_span, format_steps
 from trama_cli.analysis.tables import Cell, Table, write_table
 
 DEFAULT_T_ENV = (1_000_000, 3_000_000, 5_000_000)
-
-
-def format_steps(t: int) -> str:
-    """1000000 -> '1M', 2500000 -> '2.5M', 500000 -> '500k', 1234 -> '1234'. A run's last test lands a few
-    hundred steps past its t_max (rounds end whole), so large values are rounded to 3 digits (1000349 -> '1M',
-    475403 -> '475k'); the CSVs keep the exact t_env."""
-    if t >= 1_000_000:
-        return f"{float(f'{t / 1_000_000:.3g}'):g}M"
-    if t >= 10_000:
-        return f"{float(f'{t / 1_000:.3g}'):g}k"
-    if t >= 1_000 and t % 1_000 == 0:
-        return f"{t // 1_000}k"
-    return str(t)
-
-
-def format_span(low: int, high: int) -> str:
-    """'1M' for runs that all ended near 1M (1000030 and 1000349), '100k-1M' for runs of different lengths."""
-    a, b = format_steps(low), format_steps(high)
-    return a if a == b else f"{a}-{b}"
 
 
 def accuracy_frame(runs: Sequence[Run], t_targets: Sequence[int] = DEFAULT_T_ENV,
