@@ -63,7 +63,7 @@ $trama table ood "$summaries" --tasks "$tasks" --reps "$reps" --out "$new/tables
 $trama table training-time "$summaries" --out "$new/tables"
 $trama plot learning-curves "$summaries" --band std --out "$new/figures"
 $trama plot cumulative-return "$summaries" --out "$new/figures"
-$trama plot task-returns "$summaries" --band std --out "$new/figures"
+$trama plot task-returns "$summaries" --band std --smooth 5 --out "$new/figures"  # per-combination returns are noisy: 5-test moving average
 if compgen -G "$summaries/trama/*/config.yaml" > /dev/null; then  # TRAMA's predictor and clustering only
   $trama table prediction-accuracy "$summaries" --t-env 1M --out "$new/tables"
   $trama plot prediction-accuracy "$summaries" --t-env 1M --out "$new/figures"

@@ -11,7 +11,7 @@ from typer.testing import CliRunner
 from trama_cli import schema
 from trama_cli.cli.app import app
 
-CURVE_COLUMNS = ["task", "label", "key", "t_env", "mean", "lower", "upper", "n_runs", "band"]
+CURVE_COLUMNS = ["task", "label", "key", "t_env", "mean", "lower", "upper", "n_runs", "band", "smooth"]
 
 
 def invoke(*args):
@@ -61,6 +61,18 @@ def test_learning_curves_values_and_band_named(runs, tmp_path):
     assert last["mean"] == pytest.approx((0.2 + 0.4) / 2)  # win-rate ramps end at level 0.2 and 0.4
     assert last["upper"] - last["mean"] == pytest.approx(0.1)  # sem of {0.2, 0.4}
     assert set(df["band"]) == {"mean ± standard error across seeds"} and set(df["n_runs"]) == {2}
+
+
+def test_smoothed_curves_are_each_runs_centred_moving_average(runs, tmp_path):
+    assert invoke("plot", "learning-curves", runs, "--out", tmp_path / "raw").exit_code == 0
+    assert invoke("plot", "learning-curves", runs, "--out", tmp_path / "s3", "--smooth", 3).exit_code == 0
+    raw, smooth = (pd.read_csv(tmp_path / d / "learning_curves.csv") for d in ("raw", "s3"))
+    pick = (raw["label"] == "qmix") & (raw["key"] == schema.TEST_RETURN_MEAN)
+    r, s = raw[pick]["mean"].to_numpy(), smooth[pick]["mean"].to_numpy()
+    assert s[1] == pytest.approx(r[:3].mean()) and s[0] == pytest.approx(r[:2].mean())  # ends: fewer points
+    assert set(raw["smooth"]) == {1} and set(smooth["smooth"]) == {3}
+    bad = invoke("plot", "learning-curves", runs, "--out", tmp_path / "bad", "--smooth", 0)
+    assert bad.exit_code == 2 and "--smooth must be at least 1" in bad.output and not (tmp_path / "bad").exists()
 
 
 def test_cumulative_return_normaliser_default_and_override(runs, tmp_path):

@@ -28,6 +28,7 @@ class Curve:
     upper: np.ndarray
     n_runs: int
     band: str
+    smooth: int = 1  # centred moving average over this many logged points of each run, before the mean
 
 
 def align(series: Sequence[pd.Series]) -> tuple[np.ndarray, np.ndarray]:
@@ -44,11 +45,20 @@ def align(series: Sequence[pd.Series]) -> tuple[np.ndarray, np.ndarray]:
     return grid.astype(np.int64), values
 
 
-def aggregate(series: Sequence[pd.Series], band: str = "std", *, seed: int = 0) -> Curve:
-    """Mean over runs with a band: std (ddof=stats.STD_DDOF), sem, or 95% percentile bootstrap CI."""
+def smoothed(series: pd.Series, window: int) -> pd.Series:
+    """A run's (t_env -> value) series as the centred moving average over `window` consecutive logged points
+    (fewer at the ends); window 1 returns it unchanged. Centred, so a curve is not shifted to later t_env."""
+    if window < 1:
+        raise UserError(f"the smoothing window must be at least 1 test (got {window})")
+    return series if window == 1 else series.rolling(window, center=True, min_periods=1).mean()
+
+
+def aggregate(series: Sequence[pd.Series], band: str = "std", *, seed: int = 0, smooth: int = 1) -> Curve:
+    """Mean over runs with a band: std (ddof=stats.STD_DDOF), sem, or 95% percentile bootstrap CI; each run
+    first smoothed over `smooth` logged points (1 = not at all)."""
     if band not in BANDS:
         raise UserError(f"unknown band {band!r}; choose one of {', '.join(BANDS)}")
-    t, v = align(series)  # v [R, P]
+    t, v = align([smoothed(s, smooth) for s in series])  # v [R, P]
     mean = v.mean(axis=0)
     if band == "std":
         spread = v.std(axis=0, ddof=stats.STD_DDOF)
@@ -58,16 +68,18 @@ def aggregate(series: Sequence[pd.Series], band: str = "std", *, seed: int = 0) 
         lower, upper = mean - spread, mean + spread
     else:
         lower, upper = stats.bootstrap_mean_ci(v, seed=seed)
-    return Curve(t, mean, lower, upper, v.shape[0], band)
+    return Curve(t, mean, lower, upper, v.shape[0], band, smooth)
 
 
 def curve_frame(curve: Curve, **labels: object) -> pd.DataFrame:
-    """The CSV rows behind a plotted curve: label columns, then t_env, mean, lower, upper, n_runs, band."""
+    """The CSV rows behind a plotted curve: label columns, then t_env, mean, lower, upper, n_runs, band, and
+    smooth (the moving-average window, 1 = raw)."""
     df = pd.DataFrame(
         {"t_env": curve.t_env, "mean": curve.mean, "lower": curve.lower, "upper": curve.upper}
     )
     df["n_runs"] = curve.n_runs
     df["band"] = BANDS[curve.band]
+    df["smooth"] = curve.smooth
     for i, (k, v) in enumerate(labels.items()):
         df.insert(i, k, v)
     return df

@@ -65,7 +65,7 @@ def curves_figure(
                 ax.plot(c.t_env, c.mean, color=colour[name])
                 ax.fill_between(c.t_env, c.lower, c.upper, color=colour[name], alpha=0.2, linewidth=0)
                 n_runs[name].add(c.n_runs)
-                band_names.add(BANDS[c.band])
+                band_names.add(BANDS[c.band] + (f", each run's moving average over {c.smooth} points" if c.smooth > 1 else ""))
             ax.set_title(panel_title)
             ax.set_xlabel(xlabel)
             if xlabel == "t_env":

@@ -48,7 +48,7 @@ Panel = tuple[str, str, dict[str, curves.Curve]]
 
 
 def _curves_grid(runs: Sequence[Run], keys: Sequence[tuple[str, str, str]], band: str, seed: int,
-                 optional: Sequence[str] = ()) -> tuple[list[list[Panel]], pd.DataFrame]:
+                 optional: Sequence[str] = (), smooth: int = 1) -> tuple[list[list[Panel]], pd.DataFrame]:
     """A grid of aggregate-curve panels, a row per task and a column per (metric key, title, y label),
     and the CSV rows behind it (columns: task, label, key, t_env, mean, lower, upper, n_runs, band).
     A key in `optional` that no run of a task logged gets no panel in that task's row."""
@@ -62,7 +62,7 @@ def _curves_grid(runs: Sequence[Run], keys: Sequence[tuple[str, str, str]], band
             group_curves: dict[str, curves.Curve] = {}
             for (t, name), series in by_key[key].items():
                 if t == task:
-                    c = curves.aggregate(series, band, seed=seed)
+                    c = curves.aggregate(series, band, seed=seed, smooth=smooth)
                     group_curves[name] = c
                     frames.append(curves.curve_frame(c, task=task, label=name, key=key))
             if group_curves or key not in optional:
@@ -71,28 +71,28 @@ def _curves_grid(runs: Sequence[Run], keys: Sequence[tuple[str, str, str]], band
     return grid, pd.concat(frames, ignore_index=True)
 
 
-def learning_curves(runs: Sequence[Run], out_dir: Path, *, band: str = "std", pdf: bool = False,
+def learning_curves(runs: Sequence[Run], out_dir: Path, *, band: str = "std", pdf: bool = False, smooth: int = 1,
                     seed: int = 0) -> list[Path]:
     """Test return and win rate vs t_env per label, mean over seeds with the chosen band."""
     keys = [(schema.TEST_RETURN_MEAN, "Test return", "return"), (schema.TEST_WON_MEAN, "Test win rate", "win rate")]
-    grid, frame = _curves_grid(runs, keys, band, seed)
+    grid, frame = _curves_grid(runs, keys, band, seed, smooth=smooth)
     fig = figures.curves_figure(grid)
     return [figures.save(fig, out_dir, "learning_curves", pdf=pdf), _csv(out_dir, "learning_curves", frame)]
 
 
-def ablation(runs: Sequence[Run], out_dir: Path, *, band: str = "std", pdf: bool = False,
+def ablation(runs: Sequence[Run], out_dir: Path, *, band: str = "std", pdf: bool = False, smooth: int = 1,
              seed: int = 0) -> list[Path]:
     """Mean test-return curves of ablation variants (labels) on one task."""
     tasks = sorted({r.task for r in runs})
     if len(tasks) != 1:
         raise UserError(f"an ablation plot compares variants on one task, got runs of {', '.join(tasks)}; pass runs of one task")
     grid, frame = _curves_grid(runs, [(schema.TEST_RETURN_MEAN, f"Ablation on {tasks[0]}", "mean test return")],
-                                   band, seed)
+                                   band, seed, smooth=smooth)
     fig = figures.curves_figure(grid)
     return [figures.save(fig, out_dir, "ablation", pdf=pdf), _csv(out_dir, "ablation", frame)]
 
 
-def clustering(runs: Sequence[Run], out_dir: Path, *, band: str = "std", pdf: bool = False,
+def clustering(runs: Sequence[Run], out_dir: Path, *, band: str = "std", pdf: bool = False, smooth: int = 1,
                seed: int = 0) -> list[Path]:
     """Preserved-label ratio, classifier loss and cluster ARI against the true unit combinations over training,
     labels side by side (e.g. trama vs trama+no-init).
@@ -119,12 +119,13 @@ def clustering(runs: Sequence[Run], out_dir: Path, *, band: str = "std", pdf: bo
     keys = [(schema.CLUSTER_PRESERVED, "Preserved label ratio", "ratio"),
             (schema.CLUSTER_CLASSIFIER_LOSS, "Classifier loss", "cross-entropy"),
             (schema.CLUSTER_ARI, "Cluster ARI vs unit combination", "ARI")]
-    grid, frame = _curves_grid(runs, keys, band, seed, optional=[schema.CLUSTER_PRESERVED, schema.CLUSTER_ARI])
+    grid, frame = _curves_grid(runs, keys, band, seed, optional=[schema.CLUSTER_PRESERVED, schema.CLUSTER_ARI],
+                               smooth=smooth)
     fig = figures.curves_figure(grid)
     return [figures.save(fig, out_dir, "clustering", pdf=pdf), _csv(out_dir, "clustering", frame)]
 
 
-def task_returns(runs: Sequence[Run], out_dir: Path, *, band: str = "std", pdf: bool = False,
+def task_returns(runs: Sequence[Run], out_dir: Path, *, band: str = "std", pdf: bool = False, smooth: int = 1,
                  seed: int = 0) -> list[Path]:
     """Test return per unit combination of each training task vs t_env, per label: which of a multi-task
     problem's tasks a method has learned and which it has not (a row of panels per training task)."""
@@ -135,7 +136,7 @@ def task_returns(runs: Sequence[Run], out_dir: Path, *, band: str = "std", pdf: 
         raise UserError(f"no run logged a per-task test return ('{prefix}<units>' in metrics.csv); the task-returns "
                         "plot needs runs of multi-task problems")
     keys = [(k, f"Test return: {k[len(prefix):]}", "return") for k in combos]
-    grid, frame = _curves_grid(runs, keys, band, seed, optional=combos)
+    grid, frame = _curves_grid(runs, keys, band, seed, optional=combos, smooth=smooth)
     fig = figures.curves_figure(grid)
     return [figures.save(fig, out_dir, "task_returns", pdf=pdf), _csv(out_dir, "task_returns", frame)]
 

@@ -97,6 +97,7 @@ def plot(
     max_return: float | None = typer.Option(None, "--max-return", help="cumulative-return normaliser. Default: the task's maximum test return, derived from its reward mode and enemy teams (dense: 20; kills_only: (10E+200)*20/(10E+200+least enemy HP+shield), e.g. ~4.85 for surcomb4). Written into the CSV."),
     t_env: str = typer.Option("1M,3M,5M", "--t-env", help="prediction-accuracy: training steps to report (the nearest logged is used)."),
     seed: int = typer.Option(0, "--seed", help="Seed of the bootstrap for --band ci."),
+    smooth: int = typer.Option(1, "--smooth", help="Curves: each run's centred moving average over this many consecutive logged points (tests; clustering rounds) before the mean over runs (1 = raw). The CSV has the smoothed values and the window."),
 ) -> None:
     """Make one figure (PNG, or PDF with --pdf) plus the CSV behind it, e.g. `trama plot learning-curves runs/surcomb4`."""
     kind = _kind(kind, PLOT_KINDS, "plot")
@@ -105,6 +106,8 @@ def plot(
         raise UserError(f"unknown --band {band!r}; choose one of {', '.join(BANDS)}")
     if max_return is not None and not max_return > 0:
         raise UserError(f"--max-return must be positive (got {max_return})")
+    if smooth < 1:
+        raise UserError(f"--smooth must be at least 1 test (got {smooth}); 1 plots the raw curves")
     targets = parse_steps(t_env)
     out_dir = out if out is not None else _default_out(kind, paths)
     check_out_dir(out_dir)
@@ -120,12 +123,12 @@ def plot(
         from trama_cli.analysis.pred_accuracy import write_accuracy
 
         makers: dict[str, Callable[[list[Run]], list[Path]]] = {
-            "learning-curves": lambda r: plots.learning_curves(r, out_dir, band=band, pdf=pdf, seed=seed),
+            "learning-curves": lambda r: plots.learning_curves(r, out_dir, band=band, pdf=pdf, seed=seed, smooth=smooth),
             "cumulative-return": lambda r: plots.cumulative_return(r, out_dir, max_return=max_return, pdf=pdf),
             "prediction-accuracy": lambda r: write_accuracy(r, out_dir, t_targets=targets, pdf=pdf),
-            "clustering": lambda r: plots.clustering(r, out_dir, band=band, pdf=pdf, seed=seed),
-            "ablation": lambda r: plots.ablation(r, out_dir, band=band, pdf=pdf, seed=seed),
-            "task-returns": lambda r: plots.task_returns(r, out_dir, band=band, pdf=pdf, seed=seed),
+            "clustering": lambda r: plots.clustering(r, out_dir, band=band, pdf=pdf, seed=seed, smooth=smooth),
+            "ablation": lambda r: plots.ablation(r, out_dir, band=band, pdf=pdf, seed=seed, smooth=smooth),
+            "task-returns": lambda r: plots.task_returns(r, out_dir, band=band, pdf=pdf, seed=seed, smooth=smooth),
         }
         written = makers[kind](runs)
     for p in written:
