@@ -5,6 +5,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+import pytest
 import torch
 
 from trama_cli.nets.agent import IndexedExtra, RNNAgent
@@ -62,12 +63,29 @@ def test_clustering_quality_from_runs_reports_the_rounds_each_run_logged(tmp_pat
     capsys.readouterr()
 
 
-def test_classifier_inputs_compares_both_modes_on_a_runs_buffer(tmp_path, capsys):
-    import classifier_inputs
-    import pytest
+@pytest.fixture(scope="module")
+def tiny_runs(tmp_path_factory) -> Path:
+    """A tiny TRAMA run that clustered (its latest checkpoint holds the buffer) and a tiny QMIX run."""
     from typer.testing import CliRunner
 
     from trama_cli.cli.app import app
+
+    root = tmp_path_factory.mktemp("runs")
+    small = ["--set", "test.episodes=2", "--set", "learner.batch_size_episodes=4", "--set", "buffer.capacity_episodes=12",
+             "--set", "trama.n_codes=32", "--set", "trama.cluster_start_t_env=0", "--set", "trama.cluster_min_samples=8",
+             "--set", "trama.classifier_epochs=5", "--set", "test.interval_steps=100000"]
+    threads = torch.get_num_threads()  # module fixtures run before the per-test thread fixture
+    torch.set_num_threads(1)
+    for method in ("trama", "qmix"):
+        result = CliRunner().invoke(app, ["train", "surcomb3", "--method", method, "--t-max", "300", "--batch-envs", "4",
+                                          "--runs-dir", str(root), *small])
+        assert result.exit_code == 0, result.output
+    torch.set_num_threads(threads)
+    return root / "surcomb3"
+
+
+def test_classifier_inputs_compares_both_modes_on_a_runs_buffer(tiny_runs, tmp_path, capsys):
+    import classifier_inputs
 
     # Classes a unit apart far from the origin: raw inputs saturate f_psi's ReLUs, standardised ones do not.
     g = torch.Generator().manual_seed(0)
@@ -77,14 +95,7 @@ def test_classifier_inputs_compares_both_modes_on_a_runs_buffer(tmp_path, capsys
     accuracy = {r["inputs"]: r["accuracy"] for r in rows}
     assert accuracy["standardised"] == 1.0 and accuracy["raw"] < 0.5
 
-    small = ["--set", "test.episodes=2", "--set", "learner.batch_size_episodes=4", "--set", "buffer.capacity_episodes=12",
-             "--set", "trama.n_codes=32", "--set", "trama.cluster_start_t_env=0", "--set", "trama.cluster_min_samples=8",
-             "--set", "trama.classifier_epochs=5", "--set", "test.interval_steps=100000"]
-    for method in ("trama", "qmix"):
-        result = CliRunner().invoke(app, ["train", "surcomb3", "--method", method, "--t-max", "300", "--batch-envs", "4",
-                                          "--runs-dir", str(tmp_path / "runs"), *small])
-        assert result.exit_code == 0, result.output
-    run = tmp_path / "runs" / "surcomb3" / "trama" / "trama_seed0"
+    run = tiny_runs / "trama" / "trama_seed0"
     embeddings, cfg, t_env = classifier_inputs.run_embeddings(run)
     latest = run / "checkpoints" / str(t_env)
     stored = int(torch.load(latest / "buffer.pt", weights_only=True)["size"])
@@ -95,5 +106,26 @@ def test_classifier_inputs_compares_both_modes_on_a_runs_buffer(tmp_path, capsys
     assert frame[0] == "run,t_env,embedding,n,inputs,seed,accuracy,train_loss,fit_s" and len(frame) == 1 + 2 * 2
     assert "| trama_seed0 |" in (tmp_path / "out" / "summary.md").read_text()
     with pytest.raises(SystemExit, match="is a qmix run"):
-        classifier_inputs.main([str(tmp_path / "runs" / "surcomb3" / "qmix" / "qmix_seed0")])
+        classifier_inputs.main([str(tiny_runs / "qmix" / "qmix_seed0")])
+    capsys.readouterr()
+
+
+def test_cluster_factors_scores_the_stored_classes_against_each_partition(tiny_runs, tmp_path, capsys):
+    import cluster_factors
+    import numpy as np
+
+    assert list(cluster_factors.quartiles(np.arange(8.0))) == [0, 0, 1, 1, 2, 2, 3, 3]
+    run = tiny_runs / "trama" / "trama_seed0"
+    scores, classes = cluster_factors.run_factors(run)
+    assert [(s["labels"], s["against"]) for s in scores] == [
+        (labels, against) for labels in ("last clustering", "K-means now")
+        for against in ("unit combination", "length quartile", "return quartile")]
+    assert all(-1.0 <= s["ari"] <= 1.0 and 0.0 <= s["nmi"] <= 1.0 for s in scores)
+    latest = max((p for p in (run / "checkpoints").iterdir() if p.name.isdigit()), key=lambda p: int(p.name))
+    buffer = torch.load(latest / "buffer.pt", weights_only=True)
+    labelled = int((buffer["tensors"]["field.label"][: int(buffer["size"])] >= 0).sum())
+    assert labelled > 0 and sum(c["episodes"] for c in classes) == labelled  # every labelled episode, once
+    assert all(0.0 < c["top_combination_share"] <= 1.0 for c in classes)
+    cluster_factors.main([str(run), "--out", str(tmp_path / "out")])
+    assert "| trama_seed0 | last clustering |" in (tmp_path / "out" / "summary.md").read_text()
     capsys.readouterr()
