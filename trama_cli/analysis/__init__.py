@@ -13,5 +13,6 @@ ood, ood_report      OOD tables, predictor confidence / flagged-OOD share, IQM a
 plots, pred_accuracy, embedding, cost_tables   the `trama plot` / `trama table` kinds
 figures, outputs     matplotlib figures (Agg, no pyplot) and atomic writers
 step_labels          env-step counts as 1M / 475k, in table names, row labels and t_env axis ticks
+export               `trama export`: merged metrics CSV, marl-eval JSON
 cluster_report       `trama cluster`: greedy episodes of a TRAMA run, embedded, clustered and written
 """

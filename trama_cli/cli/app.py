@@ -6,7 +6,7 @@ import typer
 
 from trama_cli import __version__
 from trama_cli.allocator import keep_freed_memory
-from trama_cli.cli import cluster, envs, ood, plot, sweep, train
+from trama_cli.cli import cluster, envs, export, ood, plot, sweep, train
 from trama_cli.cli.common import App
 
 app = App(
@@ -33,7 +33,7 @@ def _options(
     return None
 
 
-for group in (envs, train, sweep, cluster, ood, plot):
+for group in (envs, train, sweep, cluster, ood, plot, export):
     group.register(app)
 
 

@@ -1,0 +1,111 @@
+"""`trama export`: run folders as one file other tools read.
+
+csv        every run's metrics.csv rows in one tidy table, each row named by its run (task, group, run, seed)
+marl-eval  the JSON of instadeepai/marl-eval (and, through it, rliable): environment -> task -> algorithm ->
+           run -> step_i {step_count, episode_return, win_rate} ... then absolute_metrics, per-episode lists.
+
+The marl-eval file has two environments. `<env>` holds the training curves: one step per greedy test of
+metrics.csv (its lists hold that test's mean; metrics.csv keeps no per-episode test rows), then the run's
+absolute_metrics, its evaluation episodes on its own task (eval rows). `<env>-eval` holds every evaluated
+task (the runs' own and ood1..ood5 after `trama ood-eval`), each run with one step at its final t_env and
+absolute_metrics, both that task's evaluation episodes (marl-eval's pipeline needs a step in every
+environment), so marl-eval's aggregate scores and performance profiles read the paper's OOD comparison. <env> is `trama-sim` for
+the simulator and `smacv2` for the StarCraft II backend, so the two are never pooled.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import pandas as pd
+
+from trama_cli import schema
+from trama_cli.analysis.runs_index import Run, metric_series, model_groups, read_eval, read_metrics, recorded_time
+from trama_cli.errors import UserError, warn
+
+FORMATS = ("csv", "marl-eval")
+ENV_NAMES = {"sim": "trama-sim", "sc2": "smacv2"}
+RETURN, WIN = "episode_return", "win_rate"  # marl-eval's metric names in its examples
+
+
+def merged_metrics(runs: Sequence[Run]) -> pd.DataFrame:
+    """Every run's metrics.csv, each row prefixed by task, group, run (task/method/run_id) and seed."""
+    group_of = model_groups(runs)
+    frames = [read_metrics(r).assign(task=r.task, group=group_of[r.path], run=r.key, seed=r.seed) for r in runs]
+    df = pd.concat(frames, ignore_index=True)
+    return df[["task", "group", "run", "seed", *schema.METRICS_COLUMNS]]
+
+
+def _backend(run: Run) -> str:
+    env = run.config.get("env")
+    return ENV_NAMES.get(env.get("backend", "sim") if isinstance(env, dict) else "sim", "trama-sim")
+
+
+def _episodes(rows: pd.DataFrame) -> dict[str, list[float]]:
+    return {RETURN: [float(v) for v in rows["return"]], WIN: [float(v) for v in rows["won"]]}
+
+
+def marl_eval(runs: Sequence[Run], eval_glob: str = "ood_*.csv") -> dict[str, Any]:
+    """The marl-eval JSON of the runs (module docstring); warns, one line each, where marl-eval will not read
+    it whole: runs cut to a common number of tests, groups with unequal numbers of runs, runs without eval
+    rows of their own task."""
+    group_of = model_groups(runs)
+    runs = sorted(runs, key=lambda r: (r.task, group_of[r.path], r.seed))
+    curves = {r.path: (metric_series(r, schema.TEST_RETURN_MEAN), metric_series(r, schema.TEST_WON_MEAN)) for r in runs}
+    evals = {r.path: read_eval(r, eval_glob) for r in runs}
+    data: dict[str, Any] = {}
+    # marl-eval indexes every run by the first run's step names, so all runs of an environment share them.
+    for env in dict.fromkeys(_backend(r) for r in runs):
+        members = [r for r in runs if _backend(r) == env]
+        n_steps = min(min(len(ret), len(won)) for ret, won in (curves[r.path] for r in members))
+        longest = max(len(curves[r.path][0]) for r in members)
+        if n_steps < longest:
+            warn(f"marl-eval needs one step count for every run of {env}: the curves are cut to their first "
+                 f"{n_steps} tests (the longest run has {longest})")
+        counters: dict[tuple[str, str], int] = {}
+        for run in members:
+            index = counters.setdefault((run.task, group_of[run.path]), 0)
+            counters[(run.task, group_of[run.path])] += 1
+            ret, won = curves[run.path]
+            steps: dict[str, Any] = {
+                f"step_{i}": {"step_count": int(t), RETURN: [float(ret.loc[t])], WIN: [float(won.get(t, float("nan")))]}
+                for i, t in enumerate(ret.index[:n_steps])
+            }
+            rows = evals[run.path]
+            own = rows[rows["task"] == run.task] if not rows.empty else rows
+            if own.empty:
+                warn(f"{run.path} has no eval rows of its own task {run.task} (eval/{eval_glob}; run `trama ood-eval` "
+                     "or `trama evaluate`): its marl-eval entry has no absolute_metrics")
+            else:
+                steps["absolute_metrics"] = _episodes(own)
+            data.setdefault(env, {}).setdefault(run.task, {}).setdefault(group_of[run.path], {})[f"run_{index}"] = steps
+            final = {"step_count": recorded_time(run)[1]}
+            for task, task_rows in (rows.groupby("task", sort=True) if not rows.empty else []):
+                evaluated = data.setdefault(f"{env}-eval", {}).setdefault(str(task), {})
+                episodes = _episodes(task_rows)
+                evaluated.setdefault(group_of[run.path], {})[f"run_{index}"] = {
+                    "step_0": {**final, **episodes}, "absolute_metrics": episodes}
+    uneven = [(f"{env}/{task}", {group: len(members) for group, members in groups.items()})
+              for env, tasks in data.items() for task, groups in tasks.items()
+              if len({len(members) for members in groups.values()}) > 1]
+    if uneven:
+        where, sizes = uneven[0]
+        warn(f"marl-eval needs the same number of runs per algorithm; {len(uneven)} tasks differ, e.g. {where}: "
+             + ", ".join(f"{g} {n}" for g, n in sizes.items()))
+    if not data:
+        raise UserError("no runs to export")
+    return data
+
+
+def check_format(fmt: str | None, suffix: str) -> str:
+    """The export format: given, or from the output's suffix (.json = marl-eval, .csv = csv)."""
+    if fmt is None:
+        by_suffix = {".json": "marl-eval", ".csv": "csv"}
+        if suffix not in by_suffix:
+            raise UserError(f"cannot tell the format from --out's suffix {suffix!r}; pass --format csv or "
+                            "--format marl-eval, or end --out in .csv or .json")
+        return by_suffix[suffix]
+    if fmt not in FORMATS:
+        raise UserError(f"unknown --format {fmt!r}; choose one of {', '.join(FORMATS)}")
+    return fmt

@@ -1,0 +1,44 @@
+"""`trama export`: run folders as one merged CSV, or as marl-eval's JSON (trama_cli/analysis/export.py)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import typer
+
+from trama_cli.cli.common import App
+from trama_cli.cli.ood import default_run_dirs
+from trama_cli.errors import UserError
+
+
+def export(
+    run_dirs: list[Path] = typer.Argument(None, help="Run folders or folders above them (default: ./runs)."),
+    out: Path = typer.Option(..., "--out", help="The file to write (replaced atomically); .json = marl-eval, .csv = csv unless --format says."),
+    fmt: str | None = typer.Option(None, "--format", help="csv: every metrics.csv row, named by its run; marl-eval: instadeepai/marl-eval's JSON (training curves, and every evaluated task's episodes)."),
+    pattern: str = typer.Option("ood_*.csv", "--eval-glob", help="marl-eval: which eval/ files give the per-episode absolute metrics (default: ood-eval's)."),
+) -> None:
+    """Write the runs' results as one file for other tools: a merged tidy CSV, or marl-eval / rliable JSON."""
+    from trama_cli.analysis.export import check_format, marl_eval, merged_metrics
+    from trama_cli.analysis.outputs import write_csv_atomic, write_text_atomic
+    from trama_cli.analysis.runs_index import find_runs
+    from trama_cli.analysis.usable import metrics_keys, usable_runs
+
+    kind = check_format(fmt, out.suffix.lower())
+    if out.is_dir():
+        raise UserError(f"--out {out} is a folder; pass a file, e.g. --out results.{'json' if kind == 'marl-eval' else 'csv'}")
+    paths = default_run_dirs(run_dirs, "trama export runs/surcomb4 --out results.json")
+    runs = find_runs(paths)
+    if kind == "csv":
+        write_csv_atomic(out, merged_metrics(usable_runs(runs, metrics_keys())))
+    else:
+        from trama_cli import schema
+
+        runs = usable_runs(runs, metrics_keys(schema.TEST_RETURN_MEAN, schema.TEST_WON_MEAN))
+        write_text_atomic(out, json.dumps(marl_eval(runs, pattern), indent=1) + "\n")
+    typer.echo(f"wrote {out} ({kind}, {len(runs)} runs)")
+
+
+def register(app: App) -> None:
+    """Add `export`."""
+    app.command("export")(export)
