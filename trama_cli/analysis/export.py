@@ -21,7 +21,14 @@ from typing import Any
 import pandas as pd
 
 from trama_cli import schema
-from trama_cli.analysis.runs_index import Run, metric_series, model_groups, read_eval, read_metrics, recorded_time
+from trama_cli.analysis.runs_index import (
+    Run,
+    metric_series,
+    model_groups,
+    read_eval,
+    read_metrics,
+    recorded_time,
+)
 from trama_cli.errors import UserError, warn
 
 FORMATS = ("csv", "marl-eval")
