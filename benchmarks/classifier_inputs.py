@@ -35,8 +35,8 @@ MODES = ("standardised", "raw")
 
 
 def run_embeddings(path: Path) -> tuple[torch.Tensor, dict, int]:
-    """Embeddings [N, d] of every stored episode of the run's latest checkpoint, its config and the checkpoint's
-    t_env."""
+    """Embeddings [N, d] of every stored episode of the run's latest checkpoint, its config (trama.n_cl: the
+    checkpoint's) and the checkpoint's t_env."""
     cfg = yaml.safe_load((path / "config.yaml").read_text())
     if cfg.get("method") != "trama":
         raise SystemExit(f"classifier_inputs.py: {path} is a {cfg.get('method')} run; pass TRAMA runs")
@@ -47,6 +47,8 @@ def run_embeddings(path: Path) -> tuple[torch.Tensor, dict, int]:
     size = int(buffer["size"])
     codes = buffer["tensors"]["field." + CODES_FIELD][:size].long()
     codebook = state["method_state"]["vqvae"]["codebook"].float()
+    # The clusterer's n_cl, not config.yaml's: with trama.adaptive_n_cl the config holds only the first.
+    cfg["trama"]["n_cl"] = int(state["method_state"]["clusterer"]["n_cl"])
     return trajectory_embedding(codes, codebook, cfg["trama"]["embedding"]), cfg, int(folder.name)
 
 

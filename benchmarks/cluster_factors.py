@@ -52,7 +52,7 @@ def run_factors(path: Path) -> tuple[list[dict[str, object]], list[dict[str, obj
                            "ari": adjusted_rand_score(truth[ok], labels[ok]),
                            "nmi": normalized_mutual_info_score(truth[ok], labels[ok])})
     classes = []
-    for k in range(n_cl):
+    for k in np.unique(stored[stored >= 0]).tolist():  # labels of an earlier, larger n_cl (adaptive) too
         members = stored == k
         if members.any():
             classes.append({"run": path.name, "class_id": k, "episodes": int(members.sum()),

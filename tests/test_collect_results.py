@@ -117,3 +117,10 @@ def test_beside_paper_sets_each_trama_label_beside_the_papers_accuracy(tmp_path)
     assert head in text
     assert "| t_episode=0 | 0.780 ± 0.010 (n=2) | 0.766 ± 0.085 | 0.460 (n=1) | 0.766 ± 0.085 |" in text
     assert beside_paper.accuracy_label("surcomb4") == "trama" and beside_paper.accuracy_label("ood1 (trama)") is None
+    # One TRAMA label, trama-released: its accuracy row is plain "surcomb4" and its column keeps the label.
+    pd.DataFrame([dict(r, row="surcomb4") for r in rows if "released" in r["row"]]).to_csv(
+        tmp_path / "tables" / "prediction_accuracy_1M.csv", index=False)
+    pd.DataFrame([{"table": "t", "statistic": "s", "row": "ood1", "column": label, "mean": 1.0, "spread": 0.0, "n": 2,
+                   "best": False} for label in ("qmix", "trama-released")]).to_csv(tmp_path / "tables" / "ood_return.csv",
+                                                                                  index=False)
+    assert "| t_episode | trama-released t_env=1M (ours) | TRAMA (paper) |" in beside_paper.main(tmp_path).read_text()

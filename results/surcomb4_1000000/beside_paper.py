@@ -28,10 +28,11 @@ def paper_method(label: str) -> str | None:
     return head if head in PAPER_METHOD else None
 
 
-def accuracy_label(row: str) -> str | None:
-    """The TRAMA label of a prediction-accuracy row of surcomb4 ("surcomb4" alone: the only label, trama)."""
+def accuracy_label(row: str, only: str = "trama") -> str | None:
+    """The TRAMA label of a prediction-accuracy row of surcomb4; a row of "surcomb4" alone comes from the only
+    TRAMA label there is, `only`."""
     if row == "surcomb4":
-        return "trama"
+        return only
     if row.startswith("surcomb4 (") and row.endswith(")"):
         return row[len("surcomb4 ("):-1]
     return None
@@ -86,8 +87,11 @@ def main(results: Path) -> Path:
         # rows: t_episode; a column per label, named by the t_env its values come from (the nearest logged to
         # 1M). The table's rows are "surcomb4" for one TRAMA label and "surcomb4 (LABEL)" for several.
         at = read(accuracy[-1])
+        returns = read(tables / "ood_return.csv") if (tables / "ood_return.csv").is_file() else []
+        trama = [c for c in dict.fromkeys(r["column"] for r in returns) if paper_method(c) == "trama"]
+        only = trama[0] if len(trama) == 1 else "trama"
         ours = [dict(r, row=r["column"], column=f"{label} " + r["table"].split("(")[-1].rstrip(")"))
-                for r in at for label in [accuracy_label(r["row"])] if label is not None]
+                for r in at for label in [accuracy_label(r["row"], only)] if label is not None]
         rows = list(dict.fromkeys(r["row"] for r in ours))
         out += ours_vs_paper(ours, paper, "prediction_accuracy", rows,
                              "Accuracy of trajectory class prediction on surcomb4 (paper: SurComb4 at t_env = 1M)",

@@ -129,6 +129,7 @@ def test_a_t_env_axis_reads_in_steps_as_people_write_them():
     assert "1M" in labels and "200k" in labels and "0" in labels
     assert ax.xaxis.get_offset_text().get_text() == ""  # no "1e6" under the axis
     assert (step_tick(1_500_000), step_tick(-200_000)) == ("1.5M", "")
+    assert [step_tick(v) for v in (1_000_000, 1_005_000, 1_010_000)] == ["1M", "1.005M", "1.01M"]  # a narrow axis
 
 
 def test_a_method_keeps_its_colour_whichever_other_groups_a_figure_shows():
@@ -139,3 +140,16 @@ def test_a_method_keeps_its_colour_whichever_other_groups_a_figure_shows():
     assert both["trama-released"] == alone["trama-released"] and both["trama"] == alone["trama"]
     mixed = label_colours(["trama n_cl=6", "qmix", "trama n_cl=2"])
     assert mixed["qmix"] == both["qmix"] and len(set(mixed.values())) == 3  # the splits take unused colours
+
+
+def test_each_run_is_smoothed_before_the_runs_are_averaged():
+    from trama_cli.analysis.curves import aggregate, smoothed
+
+    a = pd.Series([0.0, 1.0, 2.0, 3.0], index=[0, 10, 20, 30])
+    b = pd.Series([0.0, 2.0, 4.0, 6.0, 20.0], index=[0, 10, 20, 30, 40])  # one test more than a
+    curve = aggregate([a, b], "std", smooth=3)
+    # At t_env 30, b's window reaches its test at 40, which the shared range [0, 30] leaves out.
+    assert curve.mean[-1] == pytest.approx(((2.0 + 3.0) / 2 + (4.0 + 6.0 + 20.0) / 3) / 2)
+    assert curve.smooth == 3 and list(smoothed(a, 1)) == list(a)
+    with pytest.raises(UserError, match="odd number"):
+        smoothed(a, 4)

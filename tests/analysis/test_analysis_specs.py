@@ -76,7 +76,8 @@ def test_ood_eval_and_the_tables_share_the_papers_row_order():
 
 
 @pytest.mark.parametrize(("t", "text"), [(1_000_349, "1M"), (1_000_000, "1M"), (2_500_000, "2.5M"), (475_403, "475k"),
-                                          (12_345, "12.3k"), (15_000, "15k"), (1_234, "1234"), (380, "380")])
+                                          (12_345, "12.3k"), (15_000, "15k"), (1_234, "1234"), (380, "380"),
+                                          (999_600, "1M"), (999_400, "999k")])
 def test_table_names_round_a_last_test_past_t_max_to_the_budget(t, text):
     from trama_cli.analysis.step_labels import format_steps
 

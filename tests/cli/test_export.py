@@ -58,8 +58,31 @@ def test_marl_eval_warns_where_marl_eval_would_not_read_it_whole(runs, tmp_path)
     result = invoke("export", runs, "--out", tmp_path / "out.json")
     assert result.exit_code == 0, result.output
     assert f"{extra} has no eval rows of its own task surcomb4" in result.output
-    assert "marl-eval needs the same number of runs per algorithm; 1 tasks differ" in result.output
+    assert "marl-eval needs the same number of runs per algorithm and task in trama-sim: " in result.output
+    assert "surcomb4 qmix 2, surcomb4 qplex 1, surcomb4 trama 2" in result.output
+    # qplex was never evaluated, so no task of the eval environment has it: that environment is consistent.
+    assert "marl-eval needs every algorithm on every task of trama-sim-eval" not in result.output
     assert "absolute_metrics" not in json.loads((tmp_path / "out.json").read_text())["trama-sim"]["surcomb4"]["qplex"]["run_0"]
+
+
+def test_runs_of_two_training_tasks_evaluated_on_one_task_are_all_kept(runs, tmp_path):
+    # a resurcomb4 QMIX model also evaluated on ood1; TRAMA only on surcomb4's tasks; a label with a comma
+    ts, up = rf.ramp()
+    rf.write_run(runs, task="resurcomb4", method="qmix", seed=0, t_env=ts[-1],
+                 eval_rows={"ood_ood1": rf.eval_rows("ood1", [5.0, 5.1], [1, 1])},
+                 metrics={schema.TEST_RETURN_MEAN: (ts, up), schema.TEST_WON_MEAN: (ts, up)})
+    rf.write_run(runs, method="qmix", label="qmix,big", seed=0, t_env=ts[-1],
+                 eval_rows={"ood_surcomb4": rf.eval_rows("surcomb4", [1.0], [1])},
+                 metrics={schema.TEST_RETURN_MEAN: (ts, up), schema.TEST_WON_MEAN: (ts, up)})
+    result = invoke("export", runs, "--out", tmp_path / "out.json")
+    assert result.exit_code == 0, result.output
+    ood1 = json.loads((tmp_path / "out.json").read_text())["trama-sim-eval"]["ood1"]
+    returns = sorted(r["absolute_metrics"]["episode_return"] for r in ood1["qmix"].values())
+    assert returns == [[0.2, 0.2], [1.2, 0.2], [5.0, 5.1]]  # surcomb4 seeds 0 and 1, and the resurcomb4 model
+    assert "qmix;big" in json.loads((tmp_path / "out.json").read_text())["trama-sim"]["surcomb4"]
+    assert "algorithm names with commas: qmix,big exported with ';' instead" in result.output
+    assert "marl-eval needs every algorithm on every task of trama-sim: " in result.output  # resurcomb4: qmix only
+    assert "marl-eval needs every algorithm on every task of trama-sim-eval: " in result.output
 
 
 def test_csv_names_every_row_by_its_run(runs, tmp_path):
@@ -74,11 +97,13 @@ def test_csv_names_every_row_by_its_run(runs, tmp_path):
 @pytest.mark.parametrize(("args", "message"), [
     (["--out", "x.txt"], "cannot tell the format from --out's suffix '.txt'"),
     (["--out", "x.json", "--format", "parquet"], "unknown --format 'parquet'"),
+    (["--out", "x.file/out.json"], "is a file, not a folder"),
 ])
 def test_bad_arguments_exit_2_and_write_nothing(runs, tmp_path, args, message):
+    (tmp_path / "x.file").write_text("a file")
     result = invoke("export", runs, *[str(tmp_path / a) if a.startswith("x.") else a for a in args])
     assert result.exit_code == 2 and message in result.output
-    assert not list(tmp_path.glob("x.*"))
+    assert [p.name for p in tmp_path.glob("x.*")] == ["x.file"] and (tmp_path / "x.file").read_text() == "a file"
 
 
 def test_an_existing_file_is_replaced_whole(runs, tmp_path):

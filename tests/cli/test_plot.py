@@ -71,8 +71,12 @@ def test_smoothed_curves_are_each_runs_centred_moving_average(runs, tmp_path):
     r, s = raw[pick]["mean"].to_numpy(), smooth[pick]["mean"].to_numpy()
     assert s[1] == pytest.approx(r[:3].mean()) and s[0] == pytest.approx(r[:2].mean())  # ends: fewer points
     assert set(raw["smooth"]) == {1} and set(smooth["smooth"]) == {3}
-    bad = invoke("plot", "learning-curves", runs, "--out", tmp_path / "bad", "--smooth", 0)
-    assert bad.exit_code == 2 and "--smooth must be at least 1" in bad.output and not (tmp_path / "bad").exists()
+    for value in (0, 4):
+        bad = invoke("plot", "learning-curves", runs, "--out", tmp_path / "bad", "--smooth", value)
+        assert bad.exit_code == 2 and "--smooth must be an odd number of tests" in bad.output
+    bad = invoke("plot", "cumulative-return", runs, "--out", tmp_path / "bad", "--smooth", 3)
+    assert bad.exit_code == 2 and "--smooth applies to the curve kinds" in bad.output
+    assert not (tmp_path / "bad").exists()
 
 
 def test_cumulative_return_normaliser_default_and_override(runs, tmp_path):

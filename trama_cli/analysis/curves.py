@@ -48,8 +48,8 @@ def align(series: Sequence[pd.Series]) -> tuple[np.ndarray, np.ndarray]:
 def smoothed(series: pd.Series, window: int) -> pd.Series:
     """A run's (t_env -> value) series as the centred moving average over `window` consecutive logged points
     (fewer at the ends); window 1 returns it unchanged. Centred, so a curve is not shifted to later t_env."""
-    if window < 1:
-        raise UserError(f"the smoothing window must be at least 1 test (got {window})")
+    if window < 1 or window % 2 == 0:
+        raise UserError(f"the smoothing window must be an odd number of tests, so that it is centred (got {window})")
     return series if window == 1 else series.rolling(window, center=True, min_periods=1).mean()
 
 

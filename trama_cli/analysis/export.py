@@ -53,55 +53,79 @@ def _episodes(rows: pd.DataFrame) -> dict[str, list[float]]:
     return {RETURN: [float(v) for v in rows["return"]], WIN: [float(v) for v in rows["won"]]}
 
 
+def _algorithm(group: str) -> str:
+    # marl-eval rejects algorithm names with commas (a --label may have one)
+    return group.replace(",", ";")
+
+
+def _add_run(tree: dict[str, Any], env: str, task: str, algorithm: str, run: dict[str, Any]) -> None:
+    runs = tree.setdefault(env, {}).setdefault(task, {}).setdefault(algorithm, {})
+    runs[f"run_{len(runs)}"] = run
+
+
+def _shape_warnings(data: dict[str, Any]) -> None:
+    """marl-eval takes the algorithms of an environment's first task and the runs of its first algorithm
+    for every task: one warning per environment where the tasks' algorithms or run counts differ."""
+    for env, tasks in data.items():
+        algorithms = {task: tuple(groups) for task, groups in tasks.items()}
+        counts = {(task, alg): len(runs) for task, groups in tasks.items() for alg, runs in groups.items()}
+        if len(set(algorithms.values())) > 1:
+            first = next(iter(algorithms))
+            odd = next(t for t, algs in algorithms.items() if set(algs) != set(algorithms[first]))
+            warn(f"marl-eval needs every algorithm on every task of {env}: {first} has "
+                 f"{', '.join(algorithms[first])}, {odd} has {', '.join(algorithms[odd])}")
+        elif len(set(counts.values())) > 1:
+            warn(f"marl-eval needs the same number of runs per algorithm and task in {env}: "
+                 + ", ".join(f"{task} {alg} {n}" for (task, alg), n in counts.items()))
+
+
 def marl_eval(runs: Sequence[Run], eval_glob: str = "ood_*.csv") -> dict[str, Any]:
     """The marl-eval JSON of the runs (module docstring); warns, one line each, where marl-eval will not read
-    it whole: runs cut to a common number of tests, groups with unequal numbers of runs, runs without eval
-    rows of their own task."""
+    it whole: runs cut to a common number of tests, tasks without every algorithm or with unequal numbers of
+    runs, runs without eval rows of their own task, algorithm names changed."""
     group_of = model_groups(runs)
+    renamed = sorted({g for g in group_of.values() if _algorithm(g) != g})
+    if renamed:
+        warn(f"marl-eval rejects algorithm names with commas: {', '.join(renamed)} exported with ';' instead")
     runs = sorted(runs, key=lambda r: (r.task, group_of[r.path], r.seed))
-    curves = {r.path: (metric_series(r, schema.TEST_RETURN_MEAN), metric_series(r, schema.TEST_WON_MEAN)) for r in runs}
+    curves = {}
+    for r in runs:
+        ret, won = metric_series(r, schema.TEST_RETURN_MEAN), metric_series(r, schema.TEST_WON_MEAN)
+        shared = ret.index.intersection(won.index)  # both are logged by every test; never a NaN in the JSON
+        curves[r.path] = (ret.loc[shared], won.loc[shared])
     evals = {r.path: read_eval(r, eval_glob) for r in runs}
     data: dict[str, Any] = {}
     # marl-eval indexes every run by the first run's step names, so all runs of an environment share them.
     for env in dict.fromkeys(_backend(r) for r in runs):
         members = [r for r in runs if _backend(r) == env]
-        n_steps = min(min(len(ret), len(won)) for ret, won in (curves[r.path] for r in members))
+        n_steps = min(len(curves[r.path][0]) for r in members)
         longest = max(len(curves[r.path][0]) for r in members)
         if n_steps < longest:
             warn(f"marl-eval needs one step count for every run of {env}: the curves are cut to their first "
                  f"{n_steps} tests (the longest run has {longest})")
-        counters: dict[tuple[str, str], int] = {}
         for run in members:
-            index = counters.setdefault((run.task, group_of[run.path]), 0)
-            counters[(run.task, group_of[run.path])] += 1
+            algorithm = _algorithm(group_of[run.path])
             ret, won = curves[run.path]
             steps: dict[str, Any] = {
-                f"step_{i}": {"step_count": int(t), RETURN: [float(ret.loc[t])], WIN: [float(won.get(t, float("nan")))]}
+                f"step_{i}": {"step_count": int(t), RETURN: [float(ret.loc[t])], WIN: [float(won.loc[t])]}
                 for i, t in enumerate(ret.index[:n_steps])
             }
             rows = evals[run.path]
             own = rows[rows["task"] == run.task] if not rows.empty else rows
             if own.empty:
-                warn(f"{run.path} has no eval rows of its own task {run.task} (eval/{eval_glob}; run `trama ood-eval` "
-                     "or `trama evaluate`): its marl-eval entry has no absolute_metrics")
+                warn(f"{run.path} has no eval rows of its own task {run.task} in eval/{eval_glob} (`trama ood-eval "
+                     "--tasks id,...` writes them): its marl-eval entry has no absolute_metrics")
             else:
                 steps["absolute_metrics"] = _episodes(own)
-            data.setdefault(env, {}).setdefault(run.task, {}).setdefault(group_of[run.path], {})[f"run_{index}"] = steps
+            _add_run(data, env, run.task, algorithm, steps)
             final = {"step_count": recorded_time(run)[1]}
             for task, task_rows in (rows.groupby("task", sort=True) if not rows.empty else []):
-                evaluated = data.setdefault(f"{env}-eval", {}).setdefault(str(task), {})
                 episodes = _episodes(task_rows)
-                evaluated.setdefault(group_of[run.path], {})[f"run_{index}"] = {
-                    "step_0": {**final, **episodes}, "absolute_metrics": episodes}
-    uneven = [(f"{env}/{task}", {group: len(members) for group, members in groups.items()})
-              for env, tasks in data.items() for task, groups in tasks.items()
-              if len({len(members) for members in groups.values()}) > 1]
-    if uneven:
-        where, sizes = uneven[0]
-        warn(f"marl-eval needs the same number of runs per algorithm; {len(uneven)} tasks differ, e.g. {where}: "
-             + ", ".join(f"{g} {n}" for g, n in sizes.items()))
+                _add_run(data, f"{env}-eval", str(task), algorithm, {"step_0": {**final, **episodes},
+                                                                      "absolute_metrics": episodes})
     if not data:
         raise UserError("no runs to export")
+    _shape_warnings(data)
     return data
 
 

@@ -7,7 +7,7 @@ def format_steps(t: int) -> str:
     """1000000 -> '1M', 2500000 -> '2.5M', 500000 -> '500k', 1234 -> '1234'. A run's last test lands a few
     hundred steps past its t_max (rounds end whole), so large values are rounded to 3 digits (1000349 -> '1M',
     475403 -> '475k'); the CSVs keep the exact t_env."""
-    if t >= 1_000_000:
+    if t >= 1_000_000 or (t >= 10_000 and float(f"{t / 1_000:.3g}") >= 1_000):  # 999,600 rounds to 1M, not 1000k
         return f"{float(f'{t / 1_000_000:.3g}'):g}M"
     if t >= 10_000:
         return f"{float(f'{t / 1_000:.3g}'):g}k"
@@ -23,5 +23,11 @@ def format_span(low: int, high: int) -> str:
 
 
 def step_tick(value: float, _position: object = None) -> str:
-    """A matplotlib tick label for a t_env axis (FuncFormatter): 0, 200k, 1M, 1.5M."""
-    return format_steps(int(round(value))) if value >= 0 else ""
+    """A matplotlib tick label for a t_env axis (FuncFormatter): 0, 200k, 1M, 1.5M, exact (ticks are round
+    numbers; rounding would repeat labels on a narrow axis, 1.01M and 1.015M)."""
+    if value < 0:
+        return ""
+    for scale, unit in ((1_000_000, "M"), (1_000, "k")):
+        if value >= scale:
+            return f"{value / scale:.6g}{unit}"
+    return f"{value:.6g}"

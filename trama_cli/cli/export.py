@@ -27,15 +27,25 @@ def export(
     kind = check_format(fmt, out.suffix.lower())
     if out.is_dir():
         raise UserError(f"--out {out} is a folder; pass a file, e.g. --out results.{'json' if kind == 'marl-eval' else 'csv'}")
+    existing = next(p for p in (out.parent, *out.parent.parents) if p.exists())
+    if not existing.is_dir():
+        raise UserError(f"--out {out} cannot be written: {existing} is a file, not a folder")
     paths = default_run_dirs(run_dirs, "trama export runs/surcomb4 --out results.json")
     runs = find_runs(paths)
     if kind == "csv":
-        write_csv_atomic(out, merged_metrics(usable_runs(runs, metrics_keys())))
+        runs = usable_runs(runs, metrics_keys())
+        frame = merged_metrics(runs)
+        write = lambda: write_csv_atomic(out, frame)  # noqa: E731
     else:
         from trama_cli import schema
 
         runs = usable_runs(runs, metrics_keys(schema.TEST_RETURN_MEAN, schema.TEST_WON_MEAN))
-        write_text_atomic(out, json.dumps(marl_eval(runs, pattern), indent=1) + "\n")
+        text = json.dumps(marl_eval(runs, pattern), indent=1, allow_nan=False) + "\n"
+        write = lambda: write_text_atomic(out, text)  # noqa: E731
+    try:
+        write()
+    except OSError as err:
+        raise UserError(f"cannot write --out {out}: {err.strerror or err}") from None
     typer.echo(f"wrote {out} ({kind}, {len(runs)} runs)")
 
 

@@ -38,6 +38,7 @@ TABLE_KINDS = {
 SINGLE_RUN_KINDS = {"embedding"}
 TRAMA_KINDS = {"prediction-accuracy", "clustering"}
 """Kinds that read TRAMA's own metrics: other methods' runs are left out without a warning."""
+CURVE_KINDS = ("learning-curves", "task-returns", "clustering", "ablation")  # the kinds --smooth applies to
 NEEDED_KEYS = {
     "learning-curves": (schema.TEST_RETURN_MEAN, schema.TEST_WON_MEAN),
     "cumulative-return": (schema.TEST_RETURN_MEAN,),
@@ -97,7 +98,7 @@ def plot(
     max_return: float | None = typer.Option(None, "--max-return", help="cumulative-return normaliser. Default: the task's maximum test return, derived from its reward mode and enemy teams (dense: 20; kills_only: (10E+200)*20/(10E+200+least enemy HP+shield), e.g. ~4.85 for surcomb4). Written into the CSV."),
     t_env: str = typer.Option("1M,3M,5M", "--t-env", help="prediction-accuracy: training steps to report (the nearest logged is used)."),
     seed: int = typer.Option(0, "--seed", help="Seed of the bootstrap for --band ci."),
-    smooth: int = typer.Option(1, "--smooth", help="Curves: each run's centred moving average over this many consecutive logged points (tests; clustering rounds) before the mean over runs (1 = raw). The CSV has the smoothed values and the window."),
+    smooth: int = typer.Option(1, "--smooth", help="Curves: each run's centred moving average over this odd number of consecutive logged points (tests; clustering rounds) before the mean over runs (1 = raw). The CSV has the smoothed values and the window."),
 ) -> None:
     """Make one figure (PNG, or PDF with --pdf) plus the CSV behind it, e.g. `trama plot learning-curves runs/surcomb4`."""
     kind = _kind(kind, PLOT_KINDS, "plot")
@@ -106,8 +107,11 @@ def plot(
         raise UserError(f"unknown --band {band!r}; choose one of {', '.join(BANDS)}")
     if max_return is not None and not max_return > 0:
         raise UserError(f"--max-return must be positive (got {max_return})")
-    if smooth < 1:
-        raise UserError(f"--smooth must be at least 1 test (got {smooth}); 1 plots the raw curves")
+    if smooth < 1 or smooth % 2 == 0:
+        raise UserError(f"--smooth must be an odd number of tests, so the average is centred (got {smooth}); 1 plots "
+                        "the raw curves")
+    if smooth != 1 and kind not in CURVE_KINDS:
+        raise UserError(f"--smooth applies to the curve kinds ({', '.join(CURVE_KINDS)}), not to {kind}")
     targets = parse_steps(t_env)
     out_dir = out if out is not None else _default_out(kind, paths)
     check_out_dir(out_dir)
