@@ -58,8 +58,8 @@ def test_marl_eval_warns_where_marl_eval_would_not_read_it_whole(runs, tmp_path)
     result = invoke("export", runs, "--out", tmp_path / "out.json")
     assert result.exit_code == 0, result.output
     assert f"{extra} has no eval rows of its own task surcomb4" in result.output
-    assert "marl-eval needs the same number of runs per algorithm and task in trama-sim: " in result.output
-    assert "surcomb4 qmix 2, surcomb4 qplex 1, surcomb4 trama 2" in result.output
+    assert ("marl-eval needs the same number of runs per algorithm and task in trama-sim; runs per task: "
+            "qmix 2, qplex 1, trama 2") in result.output
     # qplex was never evaluated, so no task of the eval environment has it: that environment is consistent.
     assert "marl-eval needs every algorithm on every task of trama-sim-eval" not in result.output
     assert "absolute_metrics" not in json.loads((tmp_path / "out.json").read_text())["trama-sim"]["surcomb4"]["qplex"]["run_0"]

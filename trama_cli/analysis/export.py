@@ -75,8 +75,12 @@ def _shape_warnings(data: dict[str, Any]) -> None:
             warn(f"marl-eval needs every algorithm on every task of {env}: {first} has "
                  f"{', '.join(algorithms[first])}, {odd} has {', '.join(algorithms[odd])}")
         elif len(set(counts.values())) > 1:
-            warn(f"marl-eval needs the same number of runs per algorithm and task in {env}: "
-                 + ", ".join(f"{task} {alg} {n}" for (task, alg), n in counts.items()))
+            per_algorithm: dict[str, set[int]] = {}
+            for (_, alg), n in counts.items():
+                per_algorithm.setdefault(alg, set()).add(n)
+            runs_of = {alg: "-".join(str(n) for n in sorted({min(ns), max(ns)})) for alg, ns in per_algorithm.items()}
+            warn(f"marl-eval needs the same number of runs per algorithm and task in {env}; runs per task: "
+                 + ", ".join(f"{alg} {n}" for alg, n in runs_of.items()))
 
 
 def marl_eval(runs: Sequence[Run], eval_glob: str = "ood_*.csv") -> dict[str, Any]:
