@@ -81,6 +81,8 @@ def test_tables_come_from_the_copied_summaries(collected):
     for name in ("learning_curves.png", "cumulative_return.csv", "clustering.csv", "prediction_accuracy.png"):
         assert (results / "figures" / name).is_file(), name
     assert (results / "tables" / "training_time.md").is_file()
+    marl_eval = json.loads((results / "tables" / "marl_eval.json").read_text())
+    assert set(marl_eval["trama-sim-eval"]) == set(TASKS) and set(marl_eval["trama-sim"]["surcomb4"]) == {"qmix", "trama"}
     beside = (results / "tables" / "beside_paper.md").read_text()
     ours = f"{cell['mean'].iloc[0]:.3f} (n=1)"
     assert f"| ood1 | {ours} | 2.077 ± 0.422 |" in beside  # qmix's cell, then the paper's QMIX on OOD #1

@@ -69,6 +69,7 @@ if compgen -G "$summaries/trama/*/config.yaml" > /dev/null; then  # TRAMA's pred
   $trama plot prediction-accuracy "$summaries" --t-env 1M --out "$new/figures"
   $trama plot clustering "$summaries" --out "$new/figures"
 fi
+$trama export "$summaries" --out "$new/tables/marl_eval.json"  # for marl-eval / rliable (README: "Export")
 python3 "$(dirname "$0")/beside_paper.py" "$new"
 for sub in tables figures; do
   rm -rf -- "${here:?}/$sub"
