@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import io
+import warnings
 
 import numpy as np
 import pytest
 import torch
+from sklearn.exceptions import ConvergenceWarning
 from sklearn.metrics import adjusted_rand_score
 
 from trama_cli.trama.clustering import TrajectoryClusterer
@@ -120,9 +122,12 @@ def test_too_few_distinct_labels_is_rejected_and_state_kept() -> None:
     x = torch.zeros(50, 4)  # one point repeated: K-means cannot find 3 distinct clusters
     x[:25] = 1.0
     clusterer = TrajectoryClusterer(3, seed=0, min_distinct=3)
-    with pytest.warns(Warning):
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # the rule's rejection says it all: no sklearn warning on the terminal
         res = clusterer.fit(x)
     assert not res.accepted and clusterer.centroids is None
+    with pytest.warns(ConvergenceWarning):  # without the rule, a degenerate clustering is accepted: say so
+        assert TrajectoryClusterer(3, seed=0, min_distinct=None).fit(x).accepted
     assert TrajectoryClusterer(3, seed=0).fit(torch.randn(50, 4)).accepted
 
 

@@ -11,12 +11,14 @@ starting from the carried centroids with one dropped or one added, and moves to 
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 import torch
 from sklearn.cluster import KMeans
+from sklearn.exceptions import ConvergenceWarning
 from sklearn.metrics import adjusted_rand_score, normalized_mutual_info_score, silhouette_score
 from threadpoolctl import threadpool_limits  # a scikit-learn dependency
 
@@ -120,7 +122,12 @@ class TrajectoryClusterer:
                 init = _shrink(init, x)
             # one run from the carried centroids: labels keep their meaning across rounds
             km = KMeans(k, init=init, n_init=1, random_state=seed)
-        return km.fit(x)
+        with warnings.catch_warnings():
+            if self.min_distinct is not None:
+                # Fewer distinct embeddings than k (an early codebook): the round is then rejected by the
+                # min_distinct rule and logged as cluster/accepted 0, so sklearn's warning says nothing new.
+                warnings.simplefilter("ignore", ConvergenceWarning)
+            return km.fit(x)
 
     def fit(
         self,
