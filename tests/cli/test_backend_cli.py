@@ -88,7 +88,9 @@ def test_train_evaluate_cluster_and_ood_eval_on_the_sc2_backend(monkeypatch, tmp
     assert sim.exit_code == 0, sim.output
     res = invoke("cluster", str(run), "--episodes", "10", "--backend", "sc2")  # rounds of at most 8 games
     assert res.exit_code == 0, res.output
-    assert res.output.startswith("10 episodes")
+    assert any(line.startswith("10 episodes") for line in res.output.splitlines())
+    # The stand-in's episodes are all alike: K-means finds fewer classes than n_cl, said in one line of ours.
+    assert "fall into only" in res.output and "ConvergenceWarning" not in res.output
     res = invoke("ood-eval", str(runs), "--tasks", "ood1", "--episodes", "2", "--reps", "100",
                  "--out", str(tmp_path / "ood"))
     assert res.exit_code == 0, res.output

@@ -15,6 +15,7 @@ import json
 import math
 import os
 import shutil
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -22,9 +23,10 @@ from typing import Any
 import numpy as np
 import pandas as pd
 import torch
+from sklearn.exceptions import ConvergenceWarning
 
 from trama_cli import schema
-from trama_cli.errors import UserError
+from trama_cli.errors import UserError, warn
 from trama_cli.learn.build import EnvFactory, derive_seed
 from trama_cli.learn.evaluate import MAX_ENVS_PER_ROUND, load_policy
 from trama_cli.learn.runner import run_episodes
@@ -126,7 +128,13 @@ def cluster_run(
 
     clusterer, init = _clusterer(method, k, seed)
     task_ids = torch.tensor([r["task_id"] for r in rows])
-    result = clusterer.fit(emb, task_ids=task_ids)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)  # said below, in one line of ours
+        result = clusterer.fit(emb, task_ids=task_ids)
+    found = len(result.labels.unique())
+    if found < result.n_cl:
+        warn(f"the {episodes} episodes fall into only {found} of the {result.n_cl} classes (too few distinct "
+             "embeddings); more --episodes or a later checkpoint may separate them")
     frame = pd.DataFrame(rows)
     frame["label"] = result.labels.numpy()
     frame = frame[ASSIGNMENT_COLUMNS]
