@@ -37,9 +37,12 @@ def fake_evaluate_run(run_dir: Path, task: str | None = None, episodes: int = 32
 def fake_eval(monkeypatch):
     calls = []
 
-    def recorder(run_dir, task=None, episodes=32, seed=0, checkpoint="latest"):
-        calls.append((run_dir.name, task, episodes, seed, checkpoint))
-        return fake_evaluate_run(run_dir, task, episodes, seed, checkpoint)
+    def recorder(run_dir, task=None, episodes=32, seed=0, checkpoint="latest", **by_mode):
+        calls.append((run_dir.name, task, episodes, seed, checkpoint, *by_mode.values()))
+        rows = fake_evaluate_run(run_dir, task, episodes, seed, checkpoint)
+        if by_mode:  # the ablated class input: half a point lower
+            rows = rows.assign(**{"return": rows["return"] - 0.5, "class_input": by_mode["class_input"]})
+        return rows
 
     module = types.ModuleType("trama_cli.learn.evaluate")
     module.evaluate_run = recorder
@@ -109,7 +112,9 @@ def test_ood_eval_rerun_is_reproducible(runs, tmp_path, fake_eval):
     ("args", "fragment"),
     [((), "no run folders given"), (("--tasks", "ood1,ood9"), "unknown task 'ood9'"),
      (("--tasks", "ood1", "--episodes", "0"), "--episodes must be at least 1"),
-     (("--tasks", "ood1", "--threshold", "1.5"), "--threshold"), (("--episodes", "3"), "--tasks id,ood1..ood5")],
+     (("--tasks", "ood1", "--threshold", "1.5"), "--threshold"), (("--episodes", "3"), "--tasks id,ood1..ood5"),
+     (("--tasks", "ood1", "--class-input", "predicted,zero"), "--class-input: unknown mode 'zero'"),
+     (("--tasks", "ood1", "--class-input", "random,random"), "names a mode twice")],
 )
 def test_bad_input_is_one_line_exit_2_and_writes_nothing(runs, tmp_path, monkeypatch, fake_eval, args, fragment):
     (tmp_path / "cwd").mkdir()
@@ -130,3 +135,30 @@ def test_table_ood_from_ood_eval_rows_reproduces_its_tables(runs, tmp_path, fake
     assert res.exit_code == 0, res.output
     for f in ("ood_return.csv", "ood_win_rate.csv", "ood_confidence.csv"):
         pd.testing.assert_frame_equal(pd.read_csv(tmp_path / "a" / f), pd.read_csv(tmp_path / "b" / f))
+
+
+def test_class_input_ablation_evaluates_trama_per_mode_into_its_own_files_and_columns(runs, tmp_path, fake_eval):
+    out = tmp_path / "ood"
+    res = invoke("ood-eval", runs, "--tasks", "id,ood1", "--episodes", 3, "--class-input", "predicted,random",
+                 "--out", out, "--reps", 200)
+    assert res.exit_code == 0, res.output
+    # TRAMA models once per mode, QMIX once: 2 x 2 x 2 + 2 x 2 evaluations.
+    modes = [c[5:] for c in fake_eval]
+    assert len(fake_eval) == 12 and modes.count(("random",)) == 4
+    assert all(c[0].startswith("trama") for c in fake_eval if c[5:])
+    trama_eval = sorted(p.name for p in runs.glob("surcomb4/trama/*seed1/eval/*.csv"))
+    assert trama_eval == ["class-random_ood_ood1.csv", "class-random_ood_surcomb4.csv", "ood_ood1.csv", "ood_surcomb4.csv"]
+    ret = pd.read_csv(out / "ood_return.csv")
+    assert list(dict.fromkeys(ret["column"])) == ["qmix", "trama", "trama (random class)"]
+    cell = {c: ret[(ret["row"] == "ood1") & (ret["column"] == c)].iloc[0]["mean"] for c in ("trama", "trama (random class)")}
+    assert cell["trama"] - cell["trama (random class)"] == pytest.approx(0.5)
+    poi = pd.read_csv(out / "ood_intervals.csv")
+    assert ((poi["a"] == "trama") & (poi["b"] == "trama (random class)")).any()
+    # `trama table ood` reads the ablated rows only when its --eval-glob takes them, labelled apart again.
+    for glob, columns in (("ood_*.csv", ["qmix", "trama"]), ("*ood_*.csv", ["qmix", "trama", "trama (random class)"])):
+        res = invoke("table", "ood", runs, "--eval-glob", glob, "--out", tmp_path / glob.replace("*", "x"), "--reps", 200)
+        assert res.exit_code == 0, res.output
+        again = pd.read_csv(tmp_path / glob.replace("*", "x") / "ood_return.csv")
+        assert list(dict.fromkeys(again["column"])) == columns
+    pd.testing.assert_frame_equal(ret, pd.read_csv(tmp_path / "xood_x.csv" / "ood_return.csv"))
+

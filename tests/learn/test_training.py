@@ -110,6 +110,24 @@ def test_evaluate_run_schema_and_determinism(tmp_path, make_config, make_cue_fac
     assert frame.equals(same)
 
 
+def test_evaluate_with_random_class_input_is_its_own_reproducible_rows(tmp_path, make_config, make_cue_factory):
+    factory = make_cue_factory()
+    cfg = make_config("trama", t_max=600, extra=["trama.n_cl=3", "trama.n_codes=32"])
+    run = RunFolder.create(tmp_path / "r", cfg)
+    train(cfg, run, factory)
+    predicted = evaluate_run(run.path, episodes=24, seed=1, env_factory=factory)
+    ablated = evaluate_run(run.path, episodes=24, seed=1, env_factory=factory, class_input="random")
+    assert "class_input" not in predicted.columns and (ablated["class_input"] == "random").all()
+    assert ablated.equals(evaluate_run(run.path, episodes=24, seed=1, env_factory=factory, class_input="random"))
+    # Same models, same eval seed, same tasks drawn: only the agents' class input differs.
+    assert predicted["task_id"].tolist() == ablated["task_id"].tolist()
+    assert predicted.equals(evaluate_run(run.path, episodes=24, seed=1, env_factory=factory))
+    other = RunFolder.create(tmp_path / "q", make_config("qplex", t_max=300))
+    train(other.load_config(), other, factory)
+    with pytest.raises(UserError, match="applies to TRAMA runs only; this run is qplex"):
+        evaluate_run(other.path, episodes=4, env_factory=factory, class_input="random")
+
+
 def test_evaluate_rejects_a_task_with_other_shapes(tmp_path, make_config, make_cue_factory):
     cfg = make_config("qmix", t_max=300)
     run = RunFolder.create(tmp_path / "r", cfg)

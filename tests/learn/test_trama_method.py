@@ -9,6 +9,7 @@ import pytest
 import torch
 
 from trama_cli import schema
+from trama_cli.errors import UserError
 from trama_cli.learn.build import build
 from trama_cli.learn.checkpoint import saved_counters
 from trama_cli.learn.counters import Counters
@@ -82,6 +83,41 @@ def test_rollout_samples_classes_in_training_and_takes_argmax_at_test(make_confi
         greedy = m.predictor(inputs)[0].argmax(-1)
     acted = train_eps.filled[..., None].expand_as(greedy)
     assert not torch.equal(train_eps.fields[CLASS_FIELD][:, : train_eps.max_t].long()[acted], greedy[acted])
+
+
+def _class_inputs_seen(method):
+    """Record what f_g is given at every rollout step (the class the agents act on)."""
+    seen = []
+    method.class_repr.register_forward_hook(lambda mod, args, out: seen.append(args[0].clone()))
+    return seen
+
+
+def test_random_class_input_feeds_a_held_uniform_class_and_records_the_predictors(make_config, make_cue_factory):
+    c = build(_cfg(make_config), make_cue_factory())
+    m = c.method
+    seen = _class_inputs_seen(m)
+    m.set_class_input("random", torch.Generator().manual_seed(5))
+    test_eps, _ = run_episodes(c.test_env, c.agent, m, epsilon=0.0, test=True, generator=c.explore_gen)
+    drawn = torch.randint(3, test_eps.fields[CLASS_FIELD].shape[::2], generator=torch.Generator().manual_seed(5))
+    # The agents act on one class per agent and episode, drawn from the given generator, at every step ...
+    assert len(seen) == test_eps.max_t and all(torch.equal(k, drawn) for k in seen)
+    assert len(set(drawn.flatten().tolist())) == 3  # uniform over the n_cl classes
+    # ... while the recorded classes stay pi_zeta's argmax (its confidence is reported as usual).
+    last = torch.cat([torch.full_like(test_eps.actions[:, :1], -1), test_eps.actions], dim=1)
+    inputs = build_agent_inputs(test_eps.obs, last, c.spec.n_actions)[:, : test_eps.max_t]
+    with torch.no_grad():
+        greedy = m.predictor(inputs)[0].argmax(-1)
+    acted = test_eps.filled[..., None].expand_as(greedy)
+    recorded = test_eps.fields[CLASS_FIELD][:, : test_eps.max_t].long()
+    assert torch.equal(recorded[acted], greedy[acted])
+    assert not torch.equal(recorded[:, 0], drawn)
+    # Training rollouts are never ablated: f_g gets exactly the recorded (sampled) classes.
+    seen.clear()
+    train_eps, _ = run_episodes(c.env, c.agent, m, epsilon=0.5, test=False, generator=c.explore_gen)
+    classes = train_eps.fields[CLASS_FIELD].long()
+    assert all(torch.equal(k[train_eps.filled[:, t]], classes[:, t][train_eps.filled[:, t]]) for t, k in enumerate(seen))
+    with pytest.raises(UserError, match="unknown class input 'zero'"):
+        m.set_class_input("zero")
 
 
 def test_codes_stored_on_insert_and_refreshed_when_sampled(make_config, make_cue_factory):

@@ -289,6 +289,28 @@ def model_groups(runs: Sequence[Run]) -> dict[Path, str]:
     return {r.path: name for (_, name), members in groups.items() for r in members}
 
 
+def ablated_label(group: str, class_input: str) -> str:
+    """The table label of a group's rows evaluated with `class_input` (`trama ood-eval --class-input`)."""
+    return group if class_input == "predicted" else f"{group} ({class_input} class)"
+
+
+def ood_eval_file(task: str, class_input: str = "predicted") -> str:
+    """eval/ file of a run's ood-eval rows on `task`: ood_<task>.csv, or class-<mode>_ood_<task>.csv for
+    ablated class inputs, which the default `ood_*.csv` globs of `trama table ood` / `trama export` skip."""
+    return f"ood_{task}.csv" if class_input == "predicted" else f"class-{class_input}_ood_{task}.csv"
+
+
+def eval_labels(rows: pd.DataFrame, group: str) -> pd.Series:
+    """Per-row table labels of one run's eval rows: the group's, `ablated_label` where a `class_input`
+    column says so (rows without one are the predicted class's)."""
+    import pandas as pd
+
+    if "class_input" not in rows.columns:
+        return pd.Series(group, index=rows.index)
+    modes = rows["class_input"].fillna("predicted").astype(str)
+    return modes.map(lambda m: ablated_label(group, m))
+
+
 def read_eval(run: Run, pattern: str = "*.csv") -> pd.DataFrame:
     """Concatenated eval/<pattern> rows of a run (schema.EVAL_COLUMNS + extras); empty frame if none."""
     import pandas as pd

@@ -12,6 +12,7 @@ from trama_cli.analysis.specs import parse_task_spec
 from trama_cli.cli.common import DEVICE_HELP, SIM_DEVICE_HELP, App
 from trama_cli.cli.envs import BACKEND_HELP, Backend
 from trama_cli.errors import UserError
+from trama_cli.trama.config import CLASS_INPUTS
 
 DEFAULT_RUNS = Path("runs")
 DEFAULT_OUT = Path("ood_eval")
@@ -44,6 +45,7 @@ def ood_eval(
     backend: Backend = typer.Option(None, "--backend", help=f"{BACKEND_HELP} Default: each run's backend."),
     device: str = typer.Option(None, "--device", help=f"{DEVICE_HELP} Default: auto."),
     sim_device: str = typer.Option(None, "--sim-device", help=f"{SIM_DEVICE_HELP} Default: cpu."),
+    class_input: str = typer.Option("predicted", "--class-input", metavar="<modes>", help="TRAMA: what the agents get as class input, comma-separated: predicted (the method), random (ablation: a uniform class per agent and episode). Each mode is its own table column; other methods are evaluated once."),
 ) -> None:
     """Evaluate every model on each task of SPEC; write per-episode rows and the OOD tables.
 
@@ -57,6 +59,7 @@ def ood_eval(
     if tasks is None:
         raise UserError("say which tasks to evaluate on, e.g. --tasks id,ood1..ood5")
     task_list = parse_task_spec(tasks)
+    class_inputs = parse_class_inputs(class_input)
     runs = find_runs(default_run_dirs(run_dirs, "trama ood-eval runs/surcomb4 --tasks id,ood1..ood5"))
     check_ood_options(episodes, threshold, reps, checkpoint, out)
     # pandas, scipy, matplotlib and torch load only now, once the input is known good.
@@ -76,8 +79,19 @@ def ood_eval(
 
         result = evaluate_all(runs, task_list, episodes=episodes, seed=seed, checkpoint=checkpoint,
                               backend=None if backend is None else backend.value, device=device,
-                              sim_device=sim_device, on_job=on_job)
+                              sim_device=sim_device, on_job=on_job, class_inputs=class_inputs)
     paths = write_ood_report(result.episodes, out, tasks=result.tasks, labels=result.labels, id_tasks=result.id_tasks,
                              threshold=threshold, pdf=pdf, reps=reps, seed=seed)
     for p in paths:
         typer.echo(f"wrote {p}")
+
+
+def parse_class_inputs(text: str) -> list[str]:
+    """`--class-input predicted,random` -> ["predicted", "random"]; unknown or repeated modes fail."""
+    modes = [m.strip() for m in text.split(",")]
+    bad = [m for m in modes if m not in CLASS_INPUTS]
+    if bad:
+        raise UserError(f"--class-input: unknown mode {bad[0]!r}; valid (comma-separated): {', '.join(CLASS_INPUTS)}")
+    if len(set(modes)) < len(modes):
+        raise UserError(f"--class-input names a mode twice: {text!r}")
+    return modes

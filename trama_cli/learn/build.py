@@ -28,7 +28,7 @@ from trama_cli.tasks import get_task
 EnvFactory = Callable[[str, int, int], BatchedEnv]
 """(task name, n_envs, seed) -> a batched env."""
 
-STREAMS = {"init": 0, "env": 1, "test_env": 2, "explore": 3, "sample": 4, "method": 5, "eval": 6}
+STREAMS = {"init": 0, "env": 1, "test_env": 2, "explore": 3, "sample": 4, "method": 5, "eval": 6, "class-input": 7}
 
 
 def default_env_factory(backend: str = "sim", device: str = "cpu") -> EnvFactory:

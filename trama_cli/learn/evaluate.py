@@ -85,6 +85,7 @@ def evaluate_run(
     backend: str | None = None,
     device: str = "auto",
     sim_device: str = "cpu",
+    class_input: str = "predicted",
 ) -> pd.DataFrame:
     """`episodes` greedy episodes of the run's policy on `task` (None = the run's own task), on `backend`
     (None = the run's configured backend; the sc2 games are ended before returning), the networks on
@@ -92,6 +93,8 @@ def evaluate_run(
 
     Returns one row per episode: schema.EVAL_COLUMNS, then schema.TRAMA_EVAL_COLUMNS (NaN unless the
     method fills them) and any other method columns. Same arguments, same machine: same rows.
+    `class_input` (TRAMA only, trama_method.CLASS_INPUTS): "random" ablates the agents' class input; those
+    rows add a `class_input` column, the default ones are as without it.
     """
     from trama_cli.errors import UserError
 
@@ -103,9 +106,23 @@ def evaluate_run(
     policy = load_policy(run_dir, task_name, n_envs, seed, checkpoint, env_factory, backend=backend, device=device,
                          sim_device=sim_device)
     try:
+        if class_input != "predicted":
+            set_class_input(policy, class_input, seed)
+            return _episode_rows(policy, task_name, episodes, n_envs, seed).assign(class_input=class_input)
         return _episode_rows(policy, task_name, episodes, n_envs, seed)
     finally:
         close_env(policy.env)  # the sc2 backend ends its games
+
+
+def set_class_input(policy: LoadedPolicy, class_input: str, seed: int) -> None:
+    """Switch a TRAMA policy's class input; the draws have their own stream of the eval seed, so the
+    environment's and the predicted runs' randomness are those of the default evaluation."""
+    from trama_cli.errors import UserError
+    from trama_cli.learn.trama_method import TramaMethod
+
+    if not isinstance(policy.method, TramaMethod):
+        raise UserError(f"--class-input {class_input} applies to TRAMA runs only; this run is {policy.cfg.method}")
+    policy.method.set_class_input(class_input, torch.Generator().manual_seed(derive_seed(seed, "class-input")))
 
 
 def _episode_rows(policy: LoadedPolicy, task_name: str, episodes: int, n_envs: int, seed: int) -> pd.DataFrame:

@@ -9,7 +9,7 @@ functions, so importing this module stays light (`trama --help` loads no torch).
 from __future__ import annotations
 
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -275,17 +275,20 @@ def check_out_dir(out: Path) -> None:
 
 def ood_eval(runs: list[Run], task_list: list[str], *, episodes: int, seed: int, checkpoint: str,
              backend: str | None = None, device: str | None = None, sim_device: str | None = None,
-             on_job: Callable[[int, int, str], None] | None = None) -> OodEvaluation:
+             on_job: Callable[[int, int, str], None] | None = None,
+             class_inputs: Sequence[str] = ("predicted",)) -> OodEvaluation:
     """Evaluate every run on each task of the parsed SPEC `task_list` (`id`: the run's own task).
 
-    Each run's rows go to RUN_DIR/eval/ood_<task>.csv, written only once every evaluation succeeded. A run
-    without the checkpoint is left out with a warning (UserError when none has it). `on_job(done, total,
-    what)` is told before each evaluation starts."""
+    TRAMA runs are evaluated once per `class_inputs` mode (trama_method.CLASS_INPUTS), other methods once.
+    Each run's rows go to RUN_DIR/eval/<runs_index.ood_eval_file>, written only once every evaluation
+    succeeded; ablated rows are labelled `<group> (random class)`. A run without the checkpoint is left out
+    with a warning (UserError when none has it). `on_job(done, total, what)` is told before each evaluation
+    starts."""
     import pandas as pd
 
     from trama_cli import schema
     from trama_cli.analysis.outputs import write_csv_atomic
-    from trama_cli.analysis.runs_index import model_groups
+    from trama_cli.analysis.runs_index import ablated_label, model_groups, ood_eval_file
     from trama_cli.analysis.specs import resolve_for_run, table_order
     from trama_cli.devices import resolve_device
     from trama_cli.learn.evaluate import evaluate_run
@@ -294,35 +297,42 @@ def ood_eval(runs: list[Run], task_list: list[str], *, episodes: int, seed: int,
     on_devices = {k: resolve_device(v, f"--{k.replace('_', '-')}") for k, v in given.items() if v is not None}
     group_of = model_groups(runs)  # models are pooled by config, not by label alone
     on_backend = {} if backend is None else {"backend": backend}  # default: each run's own backend
-    jobs = [(run, task) for run in runs for task in resolve_for_run(task_list, run.task)]
+    jobs = [(run, task, mode) for run in runs for task in resolve_for_run(task_list, run.task)
+            for mode in (class_inputs if run.method == "trama" else ("predicted",))]
     per_run: list[tuple[Path, str, pd.DataFrame]] = []
     skipped: dict[Path, str] = {}
-    for done, (run, task) in enumerate(jobs):
+    for done, (run, task, mode) in enumerate(jobs):
         if run.path in skipped:
             continue
         if on_job is not None:
-            on_job(done, len(jobs), f"{run.label} {run.run_id} on {task} ({episodes} episodes)")
+            ablation = "" if mode == "predicted" else f", {mode} class"
+            on_job(done, len(jobs), f"{run.label} {run.run_id} on {task} ({episodes} episodes{ablation})")
+        by_mode = {} if mode == "predicted" else {"class_input": mode}  # rows as before unless ablated
         try:
             rows = evaluate_run(run.path, task=task, episodes=episodes, seed=seed, checkpoint=checkpoint,
-                                **on_backend, **on_devices)
+                                **on_backend, **on_devices, **by_mode)
         except MissingCheckpoint as err:  # e.g. a run still before its first checkpoint: the others go on
             skipped[run.path] = str(err)
             continue
         missing = [c for c in schema.EVAL_COLUMNS if c not in rows.columns]
         if missing:
             raise UserError(f"evaluation of {run.path} on {task} returned no {', '.join(missing)}; update trama")
-        identity = {"label": group_of[run.path], "run_id": run.key, "method": run.method,
+        identity = {"label": ablated_label(group_of[run.path], mode), "run_id": run.key, "method": run.method,
                     "model_seed": run.seed, "checkpoint": checkpoint}
         rows = pd.concat([pd.DataFrame(identity, index=rows.index),
                           rows.drop(columns=list(identity), errors="ignore").assign(task=task)], axis=1)
-        per_run.append((run.path, task, rows))
+        per_run.append((run.path, ood_eval_file(task, mode), rows))
     if not per_run:
         raise UserError(f"none of the {len(runs)} runs has a {checkpoint} checkpoint; {next(iter(skipped.values()))}")
     for why in skipped.values():
         warn(f"not evaluated: {why}")
-    for path, task, rows in per_run:
-        write_csv_atomic(path / "eval" / f"ood_{task}.csv", rows)
+    for path, name, rows in per_run:
+        write_csv_atomic(path / "eval" / name, rows)
     id_tasks = {r.task for r in runs if r.path not in skipped}
-    return OodEvaluation(episodes=pd.concat([r for _, _, r in per_run], ignore_index=True),
-                         tasks=table_order(task_list, id_tasks), labels=list(dict.fromkeys(group_of.values())),
+    episodes_frame = pd.concat([r for _, _, r in per_run], ignore_index=True)
+    present = set(episodes_frame["label"])
+    labels = [name for group in dict.fromkeys(group_of.values())
+              for name in [group] + [ablated_label(group, m) for m in class_inputs if m != "predicted"]
+              if name == group or name in present]
+    return OodEvaluation(episodes=episodes_frame, tasks=table_order(task_list, id_tasks), labels=labels,
                          id_tasks=id_tasks)

@@ -12,6 +12,11 @@ What each hook does (B episodes, T transitions / T+1 state slots, A agents, F ba
 - when the loop says (every n_psi episodes): K-means of trajectory embeddings with centroid carry-over, labels written to
   the buffer, classifier f_psi trained; f_psi labels sampled episodes that have no label yet.
 The true task ids reach only ARI/NMI; nothing an agent sees depends on them.
+
+Evaluation can ablate the class input (`trama ood-eval --class-input random`, `set_class_input`): the agents
+then act on a class drawn uniformly per agent and episode while pi_zeta still runs, so the recorded classes and
+its confidence stay the predictor's own. Comparing both on the same models and eval seeds measures how much
+the trained policies rely on their trajectory-class input.
 """
 
 from __future__ import annotations
@@ -40,11 +45,12 @@ from trama_cli.nets.trajectory_class import (
 from trama_cli.nets.vqvae import StateVQVAE, codes_in_use
 from trama_cli.trama.classifier import ClassifierTrainer
 from trama_cli.trama.clustering import ClusterResult, TrajectoryClusterer
+from trama_cli.trama.config import CLASS_INPUTS
 from trama_cli.trama.coverage import batch_coverage_weights
 from trama_cli.trama.embedding import trajectory_embedding
 from trama_cli.trama.vqvae_step import vqvae_step
 
-CLASS_FIELD = "class"  # per step [T+1, A]: the class each agent acted on (-1 = not acting)
+CLASS_FIELD = "class"  # per step [T+1, A]: pi_zeta's class per agent, what it acted on unless ablated (-1 = not acting)
 CODES_FIELD = "codes"  # per step [T+1]: VQ code index of each state (-1 past the end)
 LABEL_FIELD = "label"  # per episode: trajectory class from the last clustering (-1 = none)
 
@@ -98,6 +104,8 @@ class TramaMethod(Method):
         self.last_cluster: ClusterResult | None = None
         self._last_predictor_loss = 0.0
         self._last_vq_losses: dict[str, float] = {}  # losses of the latest VQ-VAE step (none before the first)
+        self._class_input = "predicted"  # evaluation only: set_class_input
+        self._class_input_gen: torch.Generator | None = None
 
     @property
     def n_cl(self) -> int:
@@ -147,15 +155,30 @@ class TramaMethod(Method):
         return self.tc.predictor_loss_coef * ce, {}
 
     # --- rollouts ---------------------------------------------------------------------------------------
+    def set_class_input(self, mode: str, generator: torch.Generator | None = None) -> None:
+        """What the agents act on in later test rollouts (CLASS_INPUTS); `random` draws from `generator`.
+        An evaluation-time switch: training rollouts always use pi_zeta's class."""
+        if mode not in CLASS_INPUTS:
+            raise UserError(f"unknown class input {mode!r}; valid: {', '.join(CLASS_INPUTS)}")
+        if mode == "random" and generator is None:
+            raise ValueError("class input 'random' needs a generator")
+        self._class_input, self._class_input_gen = mode, generator
+
     def rollout_begin(self, n_envs: int, test: bool) -> Any:
-        return self.predictor.initial_hidden(n_envs, self.spec.n_agents, device=self.device)
+        h = self.predictor.initial_hidden(n_envs, self.spec.n_agents, device=self.device)
+        if not (test and self._class_input == "random"):
+            return h, None
+        drawn = torch.randint(self.n_cl, (n_envs, self.spec.n_agents), generator=self._class_input_gen)
+        return h, drawn.to(self.device)
 
     def rollout_step(
         self, inputs: torch.Tensor, state: Any, ctx: RolloutContext
     ) -> tuple[torch.Tensor | None, dict[str, torch.Tensor], Any]:
-        logits, h = self.predictor.step(inputs, state)  # [B, A, K], [B, A, H]
+        h, drawn = state
+        logits, h = self.predictor.step(inputs, h)  # [B, A, K], [B, A, H]
         k = select_class(mask_inactive_classes(logits, self.n_cl), greedy=ctx.test, generator=self.generator)
-        return self.class_repr(k), {CLASS_FIELD: k}, h
+        acted_on = k if drawn is None else drawn
+        return self.class_repr(acted_on), {CLASS_FIELD: k}, (h, drawn)
 
     # --- codes and labels -------------------------------------------------------------------------------
     def encode(self, batch: Episodes) -> torch.Tensor:

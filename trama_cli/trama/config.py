@@ -19,6 +19,11 @@ ABLATIONS: dict[str, dict[str, object]] = {
     "one-hot": {"class_repr": "one_hot"},
 }
 
+CLASS_INPUTS = ("predicted", "random")
+"""At evaluation (`trama ood-eval --class-input`), what the agents get as class input: `predicted` is
+pi_zeta's class (the method); `random` a class drawn uniformly per agent at the start of each episode and held
+(an ablation: the same g vectors, no information about the trajectory). Not a training setting."""
+
 _CHOICES: dict[str, tuple[str, ...]] = {
     "mixer": ("qplex", "qmix"),
     "coverage_index": ("jtk", "jt"),
