@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import io
-import shlex
 import sys
 import time
 from pathlib import Path
@@ -25,9 +24,10 @@ from pathlib import Path
 import pandas as pd
 import torch
 import yaml
+from report_files import write_report
 
 from trama_cli.learn.trama_method import CODES_FIELD
-from trama_cli.runs import BUFFER_FILE, RunFolder, atomic_write_text
+from trama_cli.runs import BUFFER_FILE, RunFolder
 from trama_cli.trama.classifier import ClassifierTrainer
 from trama_cli.trama.embedding import trajectory_embedding
 
@@ -115,10 +115,8 @@ def main(argv: list[str] | None = None) -> None:
     minutes = (time.monotonic() - started) / 60
     print(buf.getvalue() + "\n" + summary + f"\n# {minutes:.1f} min in all", flush=True)
     if args.out is not None:
-        args.out.mkdir(parents=True, exist_ok=True)
-        command = "python benchmarks/classifier_inputs.py " + " ".join(shlex.quote(a) for a in (argv or sys.argv[1:]))
-        atomic_write_text(args.out / "classifier_inputs.csv", buf.getvalue())
-        atomic_write_text(args.out / "summary.md", f"`{command}` ({minutes:.1f} min)\n\n" + summary)
+        write_report(args.out, "classifier_inputs.py", argv or sys.argv[1:], {"classifier_inputs.csv": buf.getvalue()},
+                     summary, note=f" ({minutes:.1f} min)")
 
 
 if __name__ == "__main__":

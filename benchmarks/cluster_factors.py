@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import io
-import shlex
 import sys
 from pathlib import Path
 
@@ -22,10 +21,11 @@ import numpy as np
 import pandas as pd
 import torch
 from classifier_inputs import kmeans_labels, run_embeddings
+from report_files import write_report
 from sklearn.metrics import adjusted_rand_score, normalized_mutual_info_score
 
 from trama_cli.learn.trama_method import LABEL_FIELD
-from trama_cli.runs import BUFFER_FILE, RunFolder, atomic_write_text
+from trama_cli.runs import BUFFER_FILE, RunFolder
 
 
 def quartiles(values: np.ndarray) -> np.ndarray:
@@ -93,11 +93,8 @@ def main(argv: list[str] | None = None) -> None:
     scores_df.to_csv(buf, index=False, float_format="%.4g")
     print(buf.getvalue() + "\n" + summary, flush=True)
     if args.out is not None:
-        args.out.mkdir(parents=True, exist_ok=True)
-        command = "python benchmarks/cluster_factors.py " + " ".join(shlex.quote(a) for a in (argv or sys.argv[1:]))
-        atomic_write_text(args.out / "cluster_factors.csv", buf.getvalue())
-        atomic_write_text(args.out / "classes.csv", classes_df.to_csv(index=False, float_format="%.4g"))
-        atomic_write_text(args.out / "summary.md", f"`{command}`\n\n" + summary)
+        files = {"cluster_factors.csv": buf.getvalue(), "classes.csv": classes_df.to_csv(index=False, float_format="%.4g")}
+        write_report(args.out, "cluster_factors.py", argv or sys.argv[1:], files, summary)
 
 
 if __name__ == "__main__":

@@ -129,3 +129,47 @@ def test_cluster_factors_scores_the_stored_classes_against_each_partition(tiny_r
     cluster_factors.main([str(run), "--out", str(tmp_path / "out")])
     assert "| trama_seed0 | last clustering |" in (tmp_path / "out" / "summary.md").read_text()
     capsys.readouterr()
+
+
+def test_class_input_ablation_measures_return_gaps_and_action_changes(tiny_runs, tmp_path, monkeypatch, capsys):
+    import class_input_ablation as cia
+    import pandas as pd
+    from typer.testing import CliRunner
+
+    from trama_cli.analysis.runs_index import find_runs
+    from trama_cli.cli.app import app
+
+    run = tiny_runs / "trama" / "trama_seed0"
+    res = CliRunner().invoke(app, ["ood-eval", str(run), "--tasks", "id,ood1", "--episodes", "3", "--class-input",
+                                   "predicted,random", "--out", str(tmp_path / "ood"), "--reps", "200"])
+    assert res.exit_code == 0, res.output
+    gaps = cia.return_gaps(find_runs([run]), ["id", "ood1"])
+    rows = pd.read_csv(run / "eval" / "ood_ood1.csv"), pd.read_csv(run / "eval" / "class-random_ood_ood1.csv")
+    ood1 = gaps[gaps["task"] == "ood1"].iloc[0]
+    assert len(gaps) == 2 and ood1["gap"] == pytest.approx(rows[0]["return"].mean() - rows[1]["return"].mean())
+    assert cia.bootstrap_mean_gap(gaps, reps=200)[0] == pytest.approx(gaps["gap"].mean())
+
+    # A Q-network blind to its class input changes no action; one dominated by it changes many.
+    real_load = cia.load_policy
+
+    def class_columns_scaled(by):
+        def load(*args, **kwargs):
+            policy = real_load(*args, **kwargs)
+            extra = policy.method.extra_dim
+            with torch.no_grad():
+                policy.agent.fc1.weight[:, -extra:] *= by
+            return policy
+        return load
+
+    monkeypatch.setattr(cia, "load_policy", class_columns_scaled(0.0))
+    blind = cia.action_changes(run, "surcomb3", episodes=4, seed=0)
+    assert blind["changed_mean"] == 0.0 and blind["replayed"] >= 0.99 and blind["agent_steps"] > 0
+    monkeypatch.setattr(cia, "load_policy", class_columns_scaled(1000.0))
+    assert cia.action_changes(run, "surcomb3", episodes=4, seed=0)["changed_max"] > 0.2
+    monkeypatch.setattr(cia, "load_policy", real_load)
+    cia.main([str(run), "--tasks", "id,ood1", "--episodes", "2", "--reps", "200", "--out", str(tmp_path / "out")])
+    summary = (tmp_path / "out" / "summary.md").read_text()
+    assert "| trama | 1 |" in summary and "| surcomb3 |" in summary
+    with pytest.raises(SystemExit, match="no TRAMA runs"):
+        cia.main([str(tiny_runs / "qmix" / "qmix_seed0")])
+    capsys.readouterr()

@@ -30,7 +30,7 @@ pytestmark = pytest.mark.skipif(shutil.which("bash") is None or not sys.platform
 
 
 def env(runs: Path, results: Path) -> dict[str, str]:
-    return {**os.environ, "TRAMA": f"{sys.executable} -m trama_cli.cli.app", "RUNS_DIR": str(runs),
+    return {**os.environ, "TRAMA": f"{sys.executable} -m trama_cli.cli.app", "PYTHON": sys.executable, "RUNS_DIR": str(runs),
             "RESULTS_DIR": str(results), "EPISODES": "2", "REPS": "200", "OMP_NUM_THREADS": "1",
             "PYTHONPATH": os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")])}
 
@@ -63,7 +63,8 @@ def test_only_finished_runs_are_evaluated_and_copied(collected):
     assert copied == ["runs/surcomb4/qmix/qmix_seed0", "runs/surcomb4/trama/trama_seed0"]
     for run in copied:
         files = {p.name for p in (results / run).rglob("*") if p.is_file()}
-        assert files == {"config.yaml", "run.json", "metrics.csv"} | {f"ood_{t}.csv" for t in TASKS}
+        ablated = {f"class-random_ood_{t}.csv" for t in TASKS} if "trama" in run else set()  # TRAMA only
+        assert files == {"config.yaml", "run.json", "metrics.csv"} | {f"ood_{t}.csv" for t in TASKS} | ablated
         rows = pd.read_csv(results / run / "eval" / "ood_ood3.csv")
         assert len(rows) == 2  # EPISODES=2 greedy episodes
     assert not (runs / "surcomb4" / "qmix" / "qmix_seed1" / "eval").exists()  # the pending run: not evaluated
@@ -81,6 +82,12 @@ def test_tables_come_from_the_copied_summaries(collected):
     for name in ("learning_curves.png", "cumulative_return.csv", "clustering.csv", "prediction_accuracy.png"):
         assert (results / "figures" / name).is_file(), name
     assert (results / "tables" / "training_time.md").is_file()
+    # the class-input ablation of the TRAMA run: its return gap per task and how many actions the class changes
+    gaps = pd.read_csv(results / "class_input" / "return_gaps.csv")
+    assert sorted(gaps["task"]) == sorted(TASKS) and set(gaps["run"]) == {"trama_seed0"}
+    assert (table[table["column"] == "trama"]["n"] == 1).all()  # the ablated rows are not in the main tables
+    changes = pd.read_csv(results / "class_input" / "action_changes.csv")
+    assert len(changes) == 6 and changes["changed_mean"].between(0, 1).all()
     marl_eval = json.loads((results / "tables" / "marl_eval.json").read_text())
     assert set(marl_eval["trama-sim-eval"]) == set(TASKS) and set(marl_eval["trama-sim"]["surcomb4"]) == {"qmix", "trama"}
     beside = (results / "tables" / "beside_paper.md").read_text()

@@ -6,13 +6,18 @@
 #      to RUN/eval/ood_<task>.csv; a run that has all six files is not evaluated again);
 #   3. copies each finished run's summary (config.yaml, run.json, metrics.csv, eval/*.csv; no checkpoints)
 #      to runs/surcomb4/<method>/<run>/ next to this file;
+#   2b. evaluates each finished TRAMA run once more with a random class input (`--class-input random`, rows in
+#      RUN/eval/class-random_ood_<task>.csv) and writes class_input/ (benchmarks/class_input_ablation.py:
+#      return with the predicted minus a random class, and how many greedy actions the class input changes;
+#      this step reads the runs' checkpoints, so it needs RUNS_DIR);
 #   4. rewrites tables/ and figures/ next to this file from those summaries alone, so anyone can redo them
 #      from a clone: `trama table ood|training-time|prediction-accuracy`, `trama plot learning-curves|
 #      cumulative-return|task-returns|prediction-accuracy|clustering`, and tables/beside_paper.md (ours beside
 #      the paper's numbers, paper_numbers.csv).
 # Usage: bash results/surcomb4_1000000/collect.sh [--dry-run]   (--dry-run: print the finished runs and stop)
 #   RUNS_DIR (default ~/trama-runs/surcomb4_1M), TRAMA (default: trama), EPISODES (50), REPS (50000),
-#   RESULTS_DIR (default: the folder of this script; where runs/, tables/ and figures/ go).
+#   RESULTS_DIR (default: the folder of this script; where runs/, tables/ and figures/ go), PYTHON (default
+#   python3: the interpreter with trama_cli for the class-input script).
 set -euo pipefail
 shopt -s nullglob
 here="${RESULTS_DIR:-$(cd "$(dirname "$0")" && pwd)}"
@@ -46,6 +51,12 @@ for run in "${finished[@]}"; do
     echo "ood-eval $run"
     $trama ood-eval "$run" --tasks "$tasks" --episodes "$episodes" --out "$runs/ood_eval/$(basename "$run")" --reps 2000
   fi
+  random_rows=("$run"/eval/class-random_ood_*.csv)
+  if [[ $run == */trama/* ]] && [ ${#random_rows[@]} -lt 6 ]; then  # the class-input ablation, same models
+    echo "ood-eval --class-input random $run"
+    $trama ood-eval "$run" --tasks "$tasks" --episodes "$episodes" --class-input random \
+      --out "$runs/ood_eval/$(basename "$run")_class-random" --reps 2000
+  fi
   rel=${run#"$runs"/}
   dest="$here/runs/$rel"
   mkdir -p "$dest/eval"
@@ -71,7 +82,14 @@ if compgen -G "$summaries/trama/*/config.yaml" > /dev/null; then  # TRAMA's pred
 fi
 $trama export "$summaries" --out "$new/tables/marl_eval.json"  # for marl-eval / rliable (README: "Export")
 python3 "$(dirname "$0")/beside_paper.py" "$new"
-for sub in tables figures; do
+trama_runs=(); for run in "${finished[@]}"; do [[ $run == */trama/* ]] && trama_runs+=("$run"); done
+if [ ${#trama_runs[@]} -gt 0 ]; then  # needs the checkpoints: RUNS_DIR's runs, not the summaries
+  mkdir -p "$new/class_input"
+  ${PYTHON:-python3} "$(dirname "$0")/../../benchmarks/class_input_ablation.py" "${trama_runs[@]}" --tasks "$tasks" \
+    --out "$new/class_input" > /dev/null
+fi
+for sub in tables figures class_input; do
+  [ -d "$new/$sub" ] || continue
   rm -rf -- "${here:?}/$sub"
   mv "$new/$sub" "$here/$sub"
 done
