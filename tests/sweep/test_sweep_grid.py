@@ -139,6 +139,26 @@ def test_status_rows_from_the_status_file_and_the_run_folders(tmp_path):
     table = CliRunner().invoke(app, ["sweep", "status", str(folder.path)], env={"COLUMNS": "200"})
     assert table.exit_code == 0 and "1,200/3,000" in table.output and "corrupt" in table.output
     assert Path(data["sweep"]) == folder.path
+    # Left: the interrupted run at its rate (18 s), the failed one (a rerun retries it) at the median rate.
+    assert data["left"] == {"runs": 2, "run_s": pytest.approx(18.0 + 3000 / 100.0), "estimated": 1}
+    assert "0 of 2 runs done; 2 left: 1 min of run time, 1 of them at the sweep's median rate" in table.output
+
+
+def test_sweep_left_sums_run_times_and_estimates_runs_without_a_rate():
+    from trama_cli.cli.sweep import left_line
+    from trama_cli.sweep.status import StatusRow, sweep_left
+
+    def row(state, t_env, sps):
+        return StatusRow(run="r", state=state, t_env=t_env, t_max=1_000_000, test_return=None, test_won=None,
+                         env_steps_per_s=sps, eta_s=None, attempts=0, error=None, path="")
+
+    rows = [row("done", 1_000_000, 500.0), row("running", 400_000, 300.0), row("pending", 0, None)]
+    left = sweep_left(rows)
+    # 600k at 300/s, then 1M at the median of 500 and 300 = 400/s
+    assert (left.runs, left.estimated) == (2, 1) and left.run_s == pytest.approx(2000 + 2500)
+    assert left_line(3, left).startswith("1 of 3 runs done; 2 left: 75 min of run time, 1 of them")
+    assert sweep_left([row("pending", 0, None)]).run_s is None
+    assert left_line(1, sweep_left([row("done", 1_000_000, 500.0)])) == "every run is done (1)"
 
 
 def test_the_status_table_keeps_each_run_on_one_line_of_an_80_column_terminal():

@@ -126,14 +126,29 @@ def sweep_status(
 ) -> None:
     """Per run: state, t_env of t_max, last test return and win rate, env-steps/s, ETA; failed runs' last log line."""
     from trama_cli.sweep.folder import SweepFolder, find_sweep_dir
-    from trama_cli.sweep.status import status_rows
+    from trama_cli.sweep.status import status_rows, sweep_left
 
     folder = SweepFolder.open(find_sweep_dir(sweep, runs_dir))
     rows = status_rows(folder)
+    left = sweep_left(rows)
     if as_json:
-        typer.echo(json.dumps({"sweep": str(folder.path), "runs": [r.as_dict() for r in rows]}))
+        typer.echo(json.dumps({"sweep": str(folder.path), "runs": [r.as_dict() for r in rows],
+                               "left": {"runs": left.runs, "run_s": left.run_s, "estimated": left.estimated}}))
         return
-    Console().print(status_table(str(folder.path), rows))
+    console = Console()
+    console.print(status_table(str(folder.path), rows))
+    console.print(left_line(len(rows), left))
+
+
+def left_line(n_runs: int, left) -> str:
+    """One line under the table: what is left, in run time (divide by --parallel for wall time)."""
+    if left.runs == 0:
+        return f"every run is done ({n_runs})"
+    head = f"{n_runs - left.runs} of {n_runs} runs done; {left.runs} left"
+    if left.run_s is None:
+        return head + " (no rate measured yet)"
+    guess = f", {left.estimated} of them at the sweep's median rate" if left.estimated else ""
+    return f"{head}: {_duration(left.run_s) or '0 min'} of run time{guess} (wall time: divide by --parallel)"
 
 
 def status_table(title: str, rows: list) -> Table:

@@ -77,3 +77,31 @@ def status_rows(folder: SweepFolder) -> list[StatusRow]:
             error=status.error if status and state == "failed" else None, path=entry["path"],
         ))
     return out
+
+
+@dataclass
+class SweepLeft:
+    """What is left of a sweep: runs not done and their summed run time (one run after another)."""
+
+    runs: int
+    run_s: float | None  # None: no run has a measured rate yet
+    estimated: int  # of `runs`, how many have no rate of their own (the sweep's median rate is used)
+
+
+def sweep_left(rows: list[StatusRow]) -> SweepLeft:
+    """Sum of the runs' ETAs; a run without a rate yet (pending, or before its first log) is counted at the
+    median rate of the runs that have one. Failed runs count as left: a rerun retries them."""
+    import statistics
+
+    left = [r for r in rows if r.state != "done"]
+    rates = [r.env_steps_per_s for r in rows if r.env_steps_per_s]
+    if not rates:
+        return SweepLeft(len(left), None if left else 0.0, len(left))
+    typical = statistics.median(rates)
+    total, estimated = 0.0, 0
+    for r in left:
+        rate = r.env_steps_per_s or typical
+        estimated += r.env_steps_per_s is None or r.env_steps_per_s == 0
+        total += max(r.t_max - r.t_env, 0) / rate
+    return SweepLeft(len(left), total, estimated)
+
