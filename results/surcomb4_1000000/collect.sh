@@ -87,6 +87,8 @@ if [ ${#trama_runs[@]} -gt 0 ]; then  # needs the checkpoints: RUNS_DIR's runs, 
   mkdir -p "$new/class_input"
   ${PYTHON:-python3} "$(dirname "$0")/../../benchmarks/class_input_ablation.py" "${trama_runs[@]}" --tasks "$tasks" \
     --out "$new/class_input" > /dev/null
+  # the command line in its summary, as one would type it here
+  sed -i "1s|$new/class_input|results/surcomb4_1000000/class_input|; 1s|$runs/|\$RUNS_DIR/|g" "$new/class_input/summary.md"
 fi
 for sub in tables figures class_input; do
   [ -d "$new/$sub" ] || continue
