@@ -126,6 +126,8 @@ def test_cluster_with_other_n_cl_is_fresh_and_deterministic(runs):
         (["cluster", "{trama}", "--n-cl", "1"], "--n-cl must be an integer >= 2"),
         (["cluster", "{trama}", "--n-cl", "auto"], "give `trama cluster` a number K >= 2"),
         (["cluster", "{trama}", "--checkpoint", "12345"], "not found"),
+        (["evaluate", "{trama}", "--class-input", "zero"], "--class-input: unknown mode 'zero'"),
+        (["evaluate", "{qmix}", "--class-input", "random"], "applies to TRAMA runs only; this run is qmix"),
     ],
 )
 def test_bad_input_is_one_line_exit_2_and_writes_nothing(runs, tmp_path, args, message):
@@ -144,8 +146,20 @@ def test_evaluate_fills_the_trama_columns(runs):
     run = _trama(runs)
     result = CliRunner().invoke(app, ["evaluate", str(run), "--episodes", "4"])
     assert result.exit_code == 0, result.output
-    (out,) = (run / "eval").glob("*.csv")
+    (out,) = (run / "eval").glob("latest_*.csv")
     frame = pd.read_csv(out)
     assert frame["pred_majority_class"].between(0, 3).all()
     # the majority's share of (agent, step) predictions: at least 1/n_cl, at most 1
     assert frame["pred_confidence"].between(0.25, 1.0).all()
+
+
+def test_evaluate_with_a_random_class_input_writes_its_own_rows(runs):
+    run = _trama(runs)
+    result = CliRunner().invoke(app, ["evaluate", str(run), "--episodes", "4", "--class-input", "random"])
+    assert result.exit_code == 0, result.output
+    out = run / "eval" / "class-random_latest_surcomb3_seed0.csv"
+    assert str(out) in result.output.replace("\n", "")
+    frame = pd.read_csv(out)
+    assert len(frame) == 4 and (frame["class_input"] == "random").all()
+    assert frame["pred_confidence"].between(0.25, 1.0).all()  # still pi_zeta's own predictions
+

@@ -158,15 +158,17 @@ def _episode_rows(policy: LoadedPolicy, task_name: str, episodes: int, n_envs: i
     return pd.DataFrame({**columns, **extra})
 
 
-def eval_file_name(checkpoint: str, task: str, seed: int) -> str:
-    return f"{checkpoint}_{task}_seed{seed}.csv"
+def eval_file_name(checkpoint: str, task: str, seed: int, class_input: str = "predicted") -> str:
+    prefix = "" if class_input == "predicted" else f"class-{class_input}_"
+    return f"{prefix}{checkpoint}_{task}_seed{seed}.csv"
 
 
-def write_eval(run_dir: Path, frame: pd.DataFrame, checkpoint: str, task: str, seed: int) -> Path:
+def write_eval(run_dir: Path, frame: pd.DataFrame, checkpoint: str, task: str, seed: int,
+               class_input: str = "predicted") -> Path:
     """Write the rows under RUN_DIR/eval/ atomically; returns the file."""
     run = RunFolder.open(Path(run_dir))
     run.eval_dir.mkdir(exist_ok=True)
-    out = run.eval_dir / eval_file_name(checkpoint, task, seed)
+    out = run.eval_dir / eval_file_name(checkpoint, task, seed, class_input)
     atomic_write_text(out, frame.to_csv(index=False))
     return out
 

@@ -233,14 +233,14 @@ def rollout(task_name: str, policy: str, episodes: int, seed: int, batch: int, b
 
 
 def evaluate(run_dir: Path, *, checkpoint: str = "latest", task: str | None = None, episodes: int = 32, seed: int = 0,
-             backend: str | None = None, device: str = "auto",
-             sim_device: str = "cpu") -> tuple[pd.DataFrame, Path, dict[str, float]]:
+             backend: str | None = None, device: str = "auto", sim_device: str = "cpu",
+             class_input: str = "predicted") -> tuple[pd.DataFrame, Path, dict[str, float]]:
     """Greedy episodes of a saved policy, written under RUN_DIR/eval/; (rows, file, mean and std summary)."""
     from trama_cli.learn.evaluate import evaluate_run, summary, write_eval
 
     frame = evaluate_run(run_dir, task=task, episodes=episodes, seed=seed, checkpoint=checkpoint, backend=backend,
-                         device=device, sim_device=sim_device)
-    out = write_eval(run_dir, frame, checkpoint, str(frame["task"].iloc[0]), seed)
+                         device=device, sim_device=sim_device, class_input=class_input)
+    out = write_eval(run_dir, frame, checkpoint, str(frame["task"].iloc[0]), seed, class_input)
     return frame, out, summary(frame)
 
 
