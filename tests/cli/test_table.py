@@ -56,6 +56,10 @@ def test_training_time_table_hours_and_fastest_marked(tmp_path):
     assert (q["mean"], q["spread"]) == (2.0, 1.0)
     assert bool(_cell(df, "surcomb4 (2M)", "trama")["best"])  # fewer hours is better
     assert "wall time each run recorded" in (tmp_path / "t" / "training_time.tex").read_text()
+    runs = pd.read_csv(tmp_path / "t" / "training_time_runs.csv")  # the runs behind each cell
+    assert sorted(zip(runs["label"], runs["seed"], runs["hours"], strict=True)) == [
+        ("qmix", 1, 1.0), ("qmix", 2, 3.0), ("trama", 1, 0.5)]
+    assert runs.loc[runs["label"] == "trama", "env_steps_per_s"].item() == pytest.approx(2_000_000 / 1800)
 
 
 def test_training_time_of_an_interrupted_run_comes_from_its_metrics(tmp_path):

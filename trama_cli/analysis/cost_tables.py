@@ -59,9 +59,9 @@ def computational_costs_table(rows: pd.DataFrame) -> Table:
     return table
 
 
-def training_time_table(runs: Sequence[Run]) -> Table:
-    """rows = task (with its t_env), columns = config groups; hours from each run's recorded wall time
-    (recorded_time), mean ± std across runs. A run that recorded no time at all is left out with a warning."""
+def training_times(runs: Sequence[Run]) -> pd.DataFrame:
+    """One row per run that recorded a training time: task, label (config group), run, seed, t_env, hours,
+    env-steps/s over the whole run. A run that recorded no time at all is left out with a warning."""
     records = []
     for (task, name), members in config_groups(runs).items():
         for run in members:
@@ -69,10 +69,16 @@ def training_time_table(runs: Sequence[Run]) -> Table:
             if wall <= 0:
                 warn(f"{run.path} recorded no training time (no checkpoint, no metrics row); left out of the table")
                 continue
-            records.append({"task": task, "label": name, "hours": wall / 3600.0, "t_env": t_env})
+            records.append({"task": task, "label": name, "run": run.key, "seed": run.seed, "t_env": t_env,
+                            "hours": wall / 3600.0, "env_steps_per_s": t_env / wall})
     if not records:
         raise UserError("none of the runs recorded any training time; train them first (trama train)")
-    df = pd.DataFrame.from_records(records)
+    return pd.DataFrame.from_records(records)
+
+
+def training_time_table(df: pd.DataFrame) -> Table:
+    """rows = task (with its t_env), columns = config groups; hours from `training_times` rows, mean ± std
+    across runs."""
     row_of = {}
     for task, sub in df.groupby("task", sort=False):
         lo, hi = int(sub["t_env"].min()), int(sub["t_env"].max())

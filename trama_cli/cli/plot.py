@@ -159,7 +159,12 @@ def table(
     from trama_cli.analysis.runs_index import find_runs
 
     runs = find_runs(items) if kind != "computational-costs" else []
-    from trama_cli.analysis.cost_tables import computational_costs_table, read_benchmarks, training_time_table
+    from trama_cli.analysis.cost_tables import (
+        computational_costs_table,
+        read_benchmarks,
+        training_time_table,
+        training_times,
+    )
     from trama_cli.analysis.pred_accuracy import write_accuracy
     from trama_cli.analysis.tables import write_table
     from trama_cli.analysis.usable import usable_runs, wall_time
@@ -167,7 +172,12 @@ def table(
     if kind == "computational-costs":
         written = write_table(computational_costs_table(read_benchmarks(items)), out, "computational_costs")
     elif kind == "training-time":
-        written = write_table(training_time_table(usable_runs(runs, wall_time)), out, "training_time")
+        from trama_cli.analysis.outputs import write_csv_atomic
+
+        per_run = training_times(usable_runs(runs, wall_time))
+        written = write_table(training_time_table(per_run), out, "training_time")
+        write_csv_atomic(out / "training_time_runs.csv", per_run)  # the runs behind each cell
+        written.append(out / "training_time_runs.csv")
     elif kind == "prediction-accuracy":
         written = write_accuracy(runs_with_metrics(kind, items), out, t_targets=parse_steps(t_env), heatmap=False)
     else:
