@@ -9,7 +9,7 @@
 #   run_experiment.sh trama_released_seeds01 trama_paper_seeds01 trama_released_seeds23 &
 #   run_experiment.sh baselines_seeds01 baselines_seeds23 &
 # (each sweep holds its own lock, so a grid is never run by two lanes at once). The class-input ablation at
-# training time, after those: PARALLEL=2 run_experiment.sh qplex_released_seeds01
+# training time, after those: PARALLEL=2 run_experiment.sh qplex_released_seeds01 qplex_released_seeds23
 set -euo pipefail
 here="$(cd "$(dirname "$0")" && pwd)"
 runs="${RUNS_DIR:-$HOME/trama-runs/surcomb4_1M}"
