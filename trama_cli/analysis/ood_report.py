@@ -35,7 +35,7 @@ if TYPE_CHECKING:
 def saved_eval_rows(runs: Sequence[Run], pattern: str) -> tuple[pd.DataFrame, list[str]]:
     """The per-episode rows the runs saved under eval/<pattern> (`trama table ood`), each labelled by
     today's config grouping whatever ood-eval wrote then, and the group names in order."""
-    from trama_cli.analysis.runs_index import eval_labels, model_groups, read_eval
+    from trama_cli.analysis.runs_index import eval_labels, model_groups, read_eval, table_labels
 
     group_of = model_groups(runs)
     frames = []
@@ -46,11 +46,8 @@ def saved_eval_rows(runs: Sequence[Run], pattern: str) -> tuple[pd.DataFrame, li
             rows = rows.assign(run_id=run.key)
         frames.append(rows)
     episodes = pd.concat(frames, ignore_index=True)
-    present = set(episodes["label"])
-    # each group, then its ablated-class-input labels (ablated rows are read when --eval-glob takes them)
-    labels = [name for group in dict.fromkeys(group_of.values())
-              for name in [group] + sorted(n for n in present if n.startswith(f"{group} (") and n.endswith(" class)"))]
-    return episodes, labels
+    # ablated-class-input labels appear when --eval-glob reads their rows
+    return episodes, table_labels(list(group_of.values()), set(episodes["label"]))
 
 
 def task_order(episodes: pd.DataFrame, id_tasks: set[str], wanted: Sequence[str] | None = None) -> list[str]:

@@ -294,6 +294,15 @@ def ablated_label(group: str, class_input: str) -> str:
     return group if class_input == "predicted" else f"{group} ({class_input} class)"
 
 
+def table_labels(groups: Sequence[str], present: set[str]) -> list[str]:
+    """Table columns: each config group, then its ablated-class-input labels found among `present`."""
+    from trama_cli.trama.config import CLASS_INPUTS
+
+    ablated = [m for m in CLASS_INPUTS if m != "predicted"]
+    return [name for group in dict.fromkeys(groups)
+            for name in [group] + [ablated_label(group, m) for m in ablated] if name == group or name in present]
+
+
 def ood_eval_file(task: str, class_input: str = "predicted") -> str:
     """eval/ file of a run's ood-eval rows on `task`: ood_<task>.csv, or class-<mode>_ood_<task>.csv for
     ablated class inputs, which the default `ood_*.csv` globs of `trama table ood` / `trama export` skip."""

@@ -288,7 +288,7 @@ def ood_eval(runs: list[Run], task_list: list[str], *, episodes: int, seed: int,
 
     from trama_cli import schema
     from trama_cli.analysis.outputs import write_csv_atomic
-    from trama_cli.analysis.runs_index import ablated_label, model_groups, ood_eval_file
+    from trama_cli.analysis.runs_index import ablated_label, model_groups, ood_eval_file, table_labels
     from trama_cli.analysis.specs import resolve_for_run, table_order
     from trama_cli.devices import resolve_device
     from trama_cli.learn.evaluate import evaluate_run
@@ -330,9 +330,6 @@ def ood_eval(runs: list[Run], task_list: list[str], *, episodes: int, seed: int,
         write_csv_atomic(path / "eval" / name, rows)
     id_tasks = {r.task for r in runs if r.path not in skipped}
     episodes_frame = pd.concat([r for _, _, r in per_run], ignore_index=True)
-    present = set(episodes_frame["label"])
-    labels = [name for group in dict.fromkeys(group_of.values())
-              for name in [group] + [ablated_label(group, m) for m in class_inputs if m != "predicted"]
-              if name == group or name in present]
+    labels = table_labels(list(group_of.values()), set(episodes_frame["label"]))
     return OodEvaluation(episodes=episodes_frame, tasks=table_order(task_list, id_tasks), labels=labels,
                          id_tasks=id_tasks)
