@@ -75,6 +75,9 @@ CLUSTER_N_CL = "cluster/n_cl"
 CLUSTER_CODES_IN_USE = "cluster/codes_in_use"  # distinct codes in the M clustered sequences
 CLUSTER_ACCEPTED = "cluster/accepted"  # 1 = labels written; 0 = too few distinct labels, discarded
 PREDICTOR_LOSS = "predictor/loss"
+# Over the agent-steps of the training rollouts (classes are sampled from pi_zeta's softmax there, the argmax at test):
+TRAIN_CLASS_SAMPLE_IS_ARGMAX = "train/class_sample_is_argmax"  # share where the sampled class is the argmax
+TRAIN_CLASS_TOP_PROB = "train/class_top_prob"  # pi_zeta's mean top probability
 
 # EMC keys (means over the updates since the last train/... row).
 EMC_MEMORY_SIZE = "emc/memory_size"  # entries in the episodic memory

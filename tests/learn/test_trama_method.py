@@ -120,6 +120,49 @@ def test_random_class_input_feeds_a_held_uniform_class_and_records_the_predictor
         m.set_class_input("zero")
 
 
+def test_constant_class_ablation_feeds_class_zero_everywhere_and_keeps_pi_zeta(make_config, make_cue_factory):
+    c = build(_cfg(make_config, ["trama.constant_class=true"]), make_cue_factory())
+    m = c.method
+    seen = _class_inputs_seen(m)
+    train_eps, _ = run_episodes(c.env, c.agent, m, epsilon=0.5, test=False, generator=c.explore_gen)
+    test_eps, _ = run_episodes(c.test_env, c.agent, m, epsilon=0.0, test=True, generator=c.explore_gen)
+    # Every rollout step, training and test, acts on class 0 ...
+    assert len(seen) == train_eps.max_t + test_eps.max_t and all(bool((k == 0).all()) for k in seen)
+    # ... while pi_zeta's classes are still recorded (a sampled mix in training, so not all zero).
+    cls = train_eps.fields[CLASS_FIELD][:, : train_eps.max_t].long()
+    assert len(set(cls[train_eps.filled[..., None].expand_as(cls)].tolist())) == 3
+    # The learner's Q-networks see class 0 too, online and target, whatever was recorded.
+    c.buffer.insert(train_eps)
+    batch = c.buffer.sample(4, c.sample_gen)
+    inputs = torch.zeros(*batch.obs.shape[:3], 1)
+    for target in (False, True):
+        assert bool((m.learn_extra(batch, inputs, target=target).index == 0).all())
+    plain = build(_cfg(make_config), make_cue_factory()).method
+    assert not bool((plain.learn_extra(batch, inputs, target=False).index == 0).all())
+
+
+def test_training_rollouts_log_how_often_the_sampled_class_is_the_argmax(make_config, make_cue_factory):
+    c = build(_cfg(make_config), make_cue_factory())
+    m = c.method
+    train_eps, _ = run_episodes(c.env, c.agent, m, epsilon=0.5, test=False, generator=c.explore_gen)
+    # Recompute pi_zeta over the round: the share of acting agent-steps whose sample equals the argmax.
+    last = torch.cat([torch.full_like(train_eps.actions[:, :1], -1), train_eps.actions], dim=1)
+    inputs = build_agent_inputs(train_eps.obs, last, c.spec.n_actions)[:, : train_eps.max_t]
+    with torch.no_grad():
+        probs = torch.softmax(m.predictor(inputs)[0], -1)
+    acted = train_eps.filled[..., None].expand(*probs.shape[:3])
+    sampled = train_eps.fields[CLASS_FIELD][:, : train_eps.max_t].long()
+    want_agree = float((sampled == probs.argmax(-1))[acted].double().mean())
+    want_top = float(probs.max(-1).values[acted].double().mean())
+    # A test round in between does not count (it takes the argmax).
+    run_episodes(c.test_env, c.agent, m, epsilon=0.0, test=True, generator=c.explore_gen)
+    c.buffer.insert(train_eps)
+    rows = m.after_update(c.buffer.sample(4, c.sample_gen), 0, 0, c.buffer)
+    assert rows[schema.TRAIN_CLASS_SAMPLE_IS_ARGMAX] == pytest.approx(want_agree, abs=1e-9)
+    assert rows[schema.TRAIN_CLASS_TOP_PROB] == pytest.approx(want_top, rel=1e-6)
+    assert 1 / 3 < want_top < 1 and 0 < want_agree < 1
+
+
 def test_codes_stored_on_insert_and_refreshed_when_sampled(make_config, make_cue_factory):
     c = _filled_buffer(build(_cfg(make_config), make_cue_factory()), rounds=3)
     m = c.method

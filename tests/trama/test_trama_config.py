@@ -85,8 +85,8 @@ def test_ablations_combine_and_name_themselves() -> None:
     assert not cfg.centroid_carry_over and cfg.class_repr == "one_hot" and cfg.coverage_index == "jtk"
     assert cfg.ablation_names() == ("no-init", "one-hot")
     every = TramaConfig().with_ablations(list(ABLATIONS))
-    assert every.ablation_names() == ("no-init", "jt", "one-hot")
-    with pytest.raises(UserError, match="unknown ablation 'one_hot'; valid: no-init, jt, one-hot"):
+    assert every.ablation_names() == ("no-init", "jt", "one-hot", "constant-class")
+    with pytest.raises(UserError, match="unknown ablation 'one_hot'; valid: no-init, jt, one-hot, constant-class"):
         TramaConfig().with_ablations(["one_hot"])
 
 

@@ -19,7 +19,7 @@ from trama_cli.config import METHOD_NAMES, Config
 from trama_cli.errors import UserError
 from trama_cli.learn.experiment import evaluate, new_run, resolve_new_config, resume_run
 from trama_cli.presets import preset_help
-from trama_cli.trama.config import CLASS_INPUTS
+from trama_cli.trama.config import ABLATIONS, CLASS_INPUTS
 
 # torch and the learn/ stack load inside the commands, so `--help` and input errors return at once.
 if TYPE_CHECKING:
@@ -200,7 +200,7 @@ def register(app: App) -> None:
         mixer: str = typer.Option(None, "--mixer", help="TRAMA only: value-factorisation mixer, qplex (paper) or qmix."),
         n_cl: str = typer.Option(None, "--n-cl", metavar="<int|auto>", help=N_CL_HELP),
         ablation: str = typer.Option(
-            None, "--ablation", help="TRAMA only: comma-separated ablations no-init, jt, one-hot (combinable)."
+            None, "--ablation", help=f"TRAMA only: comma-separated ablations {', '.join(ABLATIONS)} (combinable)."
         ),
         backend: Backend = typer.Option(None, "--backend", help=f"{BACKEND_HELP} Default: config env.backend (sim)."),
         preset: str = typer.Option(

@@ -106,6 +106,9 @@ class TramaMethod(Method):
         self._last_vq_losses: dict[str, float] = {}  # losses of the latest VQ-VAE step (none before the first)
         self._class_input = "predicted"  # evaluation only: set_class_input
         self._class_input_gen: torch.Generator | None = None
+        # Training rollouts of the latest round: how often the sampled class was pi_zeta's argmax, and its
+        # mean top probability (the tests act on the argmax, training on a sample).
+        self._sampling = torch.zeros(3, dtype=torch.float64)  # agreements, top-probability sum, agent-steps
 
     @property
     def n_cl(self) -> int:
@@ -133,6 +136,8 @@ class TramaMethod(Method):
 
     def learn_extra(self, batch: Episodes, inputs: torch.Tensor, target: bool) -> IndexedExtra:
         classes = recorded_classes(batch)  # [B, T+1, A]
+        if self.tc.constant_class:
+            classes = torch.zeros_like(classes)
         if target:
             with torch.no_grad():
                 return IndexedExtra(self.target_class_repr.table(inputs.device), classes)
@@ -166,6 +171,8 @@ class TramaMethod(Method):
 
     def rollout_begin(self, n_envs: int, test: bool) -> Any:
         h = self.predictor.initial_hidden(n_envs, self.spec.n_agents, device=self.device)
+        if not test:
+            self._sampling = torch.zeros(3, dtype=torch.float64)
         if not (test and self._class_input == "random"):
             return h, None
         drawn = torch.randint(self.n_cl, (n_envs, self.spec.n_agents), generator=self._class_input_gen)
@@ -176,9 +183,24 @@ class TramaMethod(Method):
     ) -> tuple[torch.Tensor | None, dict[str, torch.Tensor], Any]:
         h, drawn = state
         logits, h = self.predictor.step(inputs, h)  # [B, A, K], [B, A, H]
-        k = select_class(mask_inactive_classes(logits, self.n_cl), greedy=ctx.test, generator=self.generator)
+        logits = mask_inactive_classes(logits, self.n_cl)
+        k = select_class(logits, greedy=ctx.test, generator=self.generator)
+        if not ctx.test:
+            self._count_sampling(logits, k, ctx.running)
         acted_on = k if drawn is None else drawn
+        if self.tc.constant_class:
+            acted_on = torch.zeros_like(k)
         return self.class_repr(acted_on), {CLASS_FIELD: k}, (h, drawn)
+
+    def _count_sampling(self, logits: torch.Tensor, sampled: torch.Tensor, running: torch.Tensor) -> None:
+        """Adds one step's agreement of the sampled class with the argmax, and the top probability, over the
+        agents of running envs (no random draw: the rollout's stream is untouched)."""
+        with torch.no_grad():
+            top, argmax = torch.softmax(logits, dim=-1).max(-1)  # [B, A]
+            live = running.to(top.device)[:, None].expand_as(top).double()
+            self._sampling += torch.stack([
+                ((sampled == argmax).double() * live).sum(), (top.double() * live).sum(), live.sum()
+            ]).cpu()
 
     # --- codes and labels -------------------------------------------------------------------------------
     def encode(self, batch: Episodes) -> torch.Tensor:
@@ -245,6 +267,10 @@ class TramaMethod(Method):
         rows = dict(self._last_vq_losses)
         rows[schema.VQ_CODES_IN_USE] = float(codes_in_use(codes))
         rows[schema.PREDICTOR_LOSS] = self._last_predictor_loss
+        agree, top, n = self._sampling.tolist()
+        if n > 0:  # of the round these updates follow
+            rows[schema.TRAIN_CLASS_SAMPLE_IS_ARGMAX] = agree / n
+            rows[schema.TRAIN_CLASS_TOP_PROB] = top / n
         return rows
 
     def vqvae_step(self, batch: Episodes) -> None:

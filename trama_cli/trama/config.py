@@ -17,6 +17,7 @@ ABLATIONS: dict[str, dict[str, object]] = {
     "no-init": {"centroid_carry_over": False},
     "jt": {"coverage_index": "jt"},
     "one-hot": {"class_repr": "one_hot"},
+    "constant-class": {"constant_class": True},
 }
 
 CLASS_INPUTS = ("predicted", "random")
@@ -186,6 +187,11 @@ class TramaConfig:
     class_repr: str = "mlp"
     """Class representation g: "mlp" = f_g (one-hot -> 32 -> ReLU -> 32); "one_hot" = the one-hot itself
     (the `one-hot` ablation)."""
+
+    constant_class: bool = False
+    """The agents' class input is f_g of class 0 in training and at test, whatever pi_zeta predicts (the
+    `constant-class` ablation). pi_zeta, the VQ-VAE, the clustering and f_psi still run and are trained as
+    usual, so the cost is TRAMA's; only the information the class carries to the Q-networks is removed."""
 
     class_repr_dim: int = 32
     """Width of f_g's hidden and output layers (dimension of g)."""
