@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import signal
 from collections.abc import Iterator
 
 import pytest
@@ -23,3 +24,13 @@ def empty_working_directory(tmp_path_factory: pytest.TempPathFactory, monkeypatc
     # Commands default to ./runs, ./figures, ./tables: a test must see neither what the user's own runs left
     # in the directory pytest was started from, nor write there. Each test starts in an empty folder.
     monkeypatch.chdir(tmp_path_factory.mktemp("cwd"))
+
+
+@pytest.fixture(autouse=True)
+def interactive_sigint() -> Iterator[None]:
+    # Tests must not depend on how pytest was launched: a background job of a non-interactive shell (CI
+    # scripts, `cmd > log &`) inherits SIGINT ignored, and then `_thread.interrupt_main()` and a SIGINT sent
+    # to ourselves do nothing. Each test gets SIGINT as an interactive Python has it; restored after.
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, previous)

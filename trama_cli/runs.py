@@ -33,6 +33,7 @@ import torch
 
 from trama_cli.config import Config, config_to_yaml, load_config_yaml
 from trama_cli.errors import MissingCheckpoint, UserError, warn
+from trama_cli.lock import lock_provenance
 from trama_cli.schema import METRICS_COLUMNS, RUN_JSON_KEYS, STAGING_PREFIX
 from trama_cli.task_defaults import resolve
 
@@ -176,7 +177,8 @@ class RunFolder:
         info.update(extra or {})
         now = _now()
         if started or "started_at" not in info:
-            info.update(started_at=now, git_commit=_git_commit(), versions=_versions(), host=socket.gethostname())
+            info.update(started_at=now, git_commit=_git_commit(), versions=_versions(), environment_lock=lock_provenance(),
+                        host=socket.gethostname())
         sessions = info.setdefault("commands", [])
         if command is not None:
             info["command"] = command

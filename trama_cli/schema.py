@@ -111,7 +111,8 @@ TRAMA_EVAL_COLUMNS = [
 ]
 
 # run.json keys written at start and updated at the end of each session of a run.
-RUN_JSON_KEYS = ["command", "git_commit", "versions", "host", "started_at", "updated_at", "wall_s", "t_env"]
+# environment_lock: {file, sha256, mismatches} of constraints.txt (trama_cli/lock.py).
+RUN_JSON_KEYS = ["command", "git_commit", "versions", "environment_lock", "host", "started_at", "updated_at", "wall_s", "t_env"]
 # run.json keys each training session writes about what ran it (learn/loop.py, trama_cli/threads.py): the GRU
 # kernel used, torch's intra-op and inter-op thread counts, and the OpenMP/MKL environment variables (null: unset).
 RUN_JSON_SESSION_KEYS = ["gru_kernel", "torch_threads", "torch_interop_threads", "openmp_env"]

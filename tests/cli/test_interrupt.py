@@ -55,30 +55,94 @@ def resume_and_check(run_dir: Path, stopped_at: int, reference) -> None:
     assert max(int(t) for t, *_ in reference) > stopped_at
 
 
-def test_ctrl_c_in_a_real_process_checkpoints_exits_130_and_resumes_exactly(tmp_path, reference):
-    runs = tmp_path / "runs"
-    env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    proc = subprocess.Popen([sys.executable, "-m", "trama_cli.cli.app", *ARGS, "--runs-dir", str(runs)],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
-    metrics = runs / RUN / "metrics.csv"
+def spawn(runs: Path, sigint: object, t_max: int = T_MAX) -> subprocess.Popen:
+    """`trama train` as a child process with SIGINT set to `sigint` before it starts: SIG_DFL as from an
+    interactive shell, SIG_IGN as a background job of a script inherits it."""
+    args = [a if a != str(T_MAX) else str(t_max) for a in ARGS]
+    return subprocess.Popen([sys.executable, "-m", "trama_cli.cli.app", *args, "--runs-dir", str(runs)],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            env={**os.environ, "OMP_NUM_THREADS": "1"},
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, sigint))
+
+
+def train_rows_t_env(metrics: Path) -> list[int]:
+    if not metrics.is_file():
+        return []
+    return [int(r["t_env"]) for r in read_metrics(metrics) if r["key"] == "train/epsilon"]
+
+
+def wait_until(condition, proc: subprocess.Popen, what: str, timeout_s: float = 300) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        assert proc.poll() is None, proc.communicate()[0]
+        assert time.monotonic() < deadline, f"{what} not seen in {timeout_s} s"
+        time.sleep(0.05)
+
+
+def drive(proc: subprocess.Popen, act) -> str:
+    """`act()` on the running child, then its whole output once it exits (killed if the test fails first)."""
     try:
-        deadline = time.monotonic() + 300
-        # Interrupt once training has logged a row (the first round is done), well before t_max.
-        while not (metrics.is_file() and "train/" in metrics.read_text()):
-            assert proc.poll() is None, proc.communicate()[0]
-            assert time.monotonic() < deadline, "the run logged nothing in 300 s"
-            time.sleep(0.05)
-        proc.send_signal(signal.SIGINT)
-        output, _ = proc.communicate(timeout=300)
+        act()
+        return proc.communicate(timeout=300)[0]
     finally:
         if proc.poll() is None:
             proc.kill()
+
+
+def test_ctrl_c_in_a_real_process_checkpoints_exits_130_and_resumes_exactly(tmp_path, reference):
+    runs = tmp_path / "runs"
+    proc = spawn(runs, signal.SIG_DFL)
+    metrics = runs / RUN / "metrics.csv"
+
+    def interrupt() -> None:
+        # Interrupt once training has logged a row (the first round is done), well before t_max.
+        wait_until(lambda: train_rows_t_env(metrics), proc, "a train/ row")
+        proc.send_signal(signal.SIGINT)
+
+    output = drive(proc, interrupt)
     assert proc.returncode == 130, output
     said = re.search(r"interrupted \(SIGINT\); checkpoint written at t_env (\d+); continue with: "
                      r"trama train --resume (\S+)", output)
     assert said, output
     assert Path(said.group(2)) == runs / RUN
     resume_and_check(runs / RUN, int(said.group(1)), reference)
+
+
+def test_started_with_sigint_ignored_it_keeps_training_and_sigterm_still_checkpoints(tmp_path):
+    # The shell's convention for a background job of a script: SIGINT stays ignored; `kill PID` stops it cleanly.
+    runs = tmp_path / "runs"
+    proc = spawn(runs, signal.SIG_IGN, t_max=10**7)
+    metrics = runs / RUN / "metrics.csv"
+    at_sigint: list[int] = []
+
+    def ignored_then_terminated() -> None:
+        wait_until(lambda: train_rows_t_env(metrics), proc, "a train/ row")
+        at_sigint.append(train_rows_t_env(metrics)[-1])
+        proc.send_signal(signal.SIGINT)
+        wait_until(lambda: train_rows_t_env(metrics)[-1] > at_sigint[0], proc, "training after SIGINT")
+        proc.send_signal(signal.SIGTERM)
+
+    output = drive(proc, ignored_then_terminated)
+    assert proc.returncode == 130, output
+    said = re.search(r"interrupted \(SIGTERM\); checkpoint written at t_env (\d+)", output)
+    assert said and int(said.group(1)) > at_sigint[0], output
+    assert RunFolder(runs / RUN).checkpoint_steps() == [int(said.group(1))]
+
+
+def test_stop_handlers_leave_an_inherited_ignored_sigint_alone():
+    from trama_cli.learn.interrupt import stop_on_signals
+    from trama_cli.sweep.engines import StopFlag
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # tests/conftest.py puts SIGINT back after the test
+    with stop_on_signals() as request, StopFlag() as flag:
+        assert signal.getsignal(signal.SIGINT) == signal.SIG_IGN
+        os.kill(os.getpid(), signal.SIGINT)
+        assert not request() and flag.signal is None
+    assert signal.getsignal(signal.SIGINT) == signal.SIG_IGN
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    with stop_on_signals() as request:
+        os.kill(os.getpid(), signal.SIGINT)
+        assert request.signal_name == "SIGINT"
 
 
 def signal_on_progress(monkeypatch, signum: int, times: int) -> list[int]:

@@ -22,6 +22,7 @@ there, ended by close() like SMACv2 ends SC2).
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 import time
@@ -126,6 +127,8 @@ class StandInWrapper:
         assert not self.done, "a terminated game was stepped (frozen envs must not be)"
         assert len(actions) == self.n_agents and all(isinstance(a, int) for a in actions)
         if self.step_delay_s:
+            if self.pid_dir is not None:  # tests wait on this marker, not on a guessed delay
+                (Path(self.pid_dir) / f"stepping_{os.getpid()}").write_text(str(self.t))
             time.sleep(self.step_delay_s)
         if self.fail_at_step is not None and self.t + 1 >= self.fail_at_step:
             raise RuntimeError("the game crashed")

@@ -9,6 +9,7 @@ import _thread
 import multiprocessing as mp
 import os
 import threading
+import time
 from functools import partial
 from pathlib import Path
 
@@ -133,16 +134,34 @@ def test_a_failing_game_ends_every_worker_and_game(tmp_path):
     assert_all_gone(pids)
 
 
+def interrupt_main_once_stepping(pid_dir: Path, n_workers: int, timeout_s: float = 60.0) -> threading.Thread:
+    """Ctrl-C to the main thread once every worker's stand-in has written that it is inside its step."""
+
+    def wait_then_interrupt() -> None:
+        deadline = time.monotonic() + timeout_s
+        while len(list(pid_dir.glob("stepping_*"))) < n_workers and time.monotonic() < deadline:
+            time.sleep(0.01)
+        _thread.interrupt_main()  # what Ctrl-C does to the main thread
+
+    thread = threading.Thread(target=wait_then_interrupt, daemon=True)
+    thread.start()
+    return thread
+
+
 def test_ctrl_c_during_a_slow_step_ends_every_worker_and_game_at_once(tmp_path):
+    # SIGINT raises here whatever the launch (tests/conftest.py interactive_sigint).
     env = sc2_env("surcomb4", 2, step_delay_s=20.0, pid_dir=str(tmp_path))
     env.reset()
     pids = env.worker_pids + game_pids(tmp_path)
-    timer = threading.Timer(0.3, _thread.interrupt_main)  # what Ctrl-C does to the main thread
-    timer.start()
+    waiter = interrupt_main_once_stepping(tmp_path, n_workers=2)
+    start = time.monotonic()
     with pytest.raises(KeyboardInterrupt):
         env.step(torch.ones(2, 5, dtype=torch.long))
-    timer.join()
-    assert_all_gone(pids)  # without waiting the 20 s step out
+    ended_after = time.monotonic() - start
+    waiter.join()
+    assert len(list(tmp_path.glob("stepping_*"))) == 2  # both workers were inside the slow step
+    assert ended_after < 10.0  # without waiting the 20 s step out
+    assert_all_gone(pids)
 
 
 # Per-type ids on the SMAC v1 maps (smac_v1_maps.md §2.4): 1c3s5z colossus 0, stalker 1, zealot 2;

@@ -10,6 +10,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -51,17 +52,42 @@ def sweep_command(runs: Path, tasks: str = ",".join(TASKS), t_max: int = T_MAX) 
             "--runs-dir", str(runs), *GRID]
 
 
-def start(command: list[str]) -> subprocess.Popen:
-    return subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                            env={**os.environ, "OMP_NUM_THREADS": "1"})
+class Sweep:
+    """A `trama sweep` child process whose output a thread collects line by line, so a test can wait on
+    what the sweep said (an event), not on a guessed delay."""
+
+    def __init__(self, command: list[str]) -> None:
+        self.proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                                     env={**os.environ, "OMP_NUM_THREADS": "1"}, preexec_fn=interactive_sigint)
+        self.lines: list[str] = []
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        for line in self.proc.stdout:
+            self.lines.append(line)
+
+    def said(self, text: str) -> bool:
+        return any(text in line for line in list(self.lines))
+
+    def finish(self, timeout_s: float) -> str:
+        self.proc.wait(timeout=timeout_s)
+        self._reader.join(timeout=60)
+        return "".join(self.lines)
 
 
-def wait_for(condition, proc: subprocess.Popen, what: str, timeout_s: float = 600) -> None:
+def interactive_sigint() -> None:
+    # The child as an interactive shell starts it: SIGINT at its default, whatever pytest itself inherited
+    # (a background job of a non-interactive shell starts with SIGINT ignored, which the sweep then keeps).
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
+def wait_for(condition, sweep: Sweep, what: str, timeout_s: float = 600) -> None:
     deadline = time.monotonic() + timeout_s
     while not condition():
-        assert proc.poll() is None, f"the sweep ended before {what}: {proc.communicate()[0]}"
+        assert sweep.proc.poll() is None, f"the sweep ended before {what}: {sweep.finish(60)}"
         assert time.monotonic() < deadline, f"no {what} in {timeout_s} s"
-        time.sleep(0.1)
+        time.sleep(0.05)
 
 
 def status(sweep_dir: Path) -> dict[str, dict]:
@@ -75,32 +101,52 @@ def logged_training(runs: Path, key: str) -> bool:
     return metrics.is_file() and "train/" in metrics.read_text()
 
 
+def resumable(runs: Path) -> set[str]:
+    """Runs a rerun continues from a checkpoint (stopped ones); what train_args passes --resume for."""
+    return {k for k in KEYS if (runs / k).is_dir() and 0 < max(RunFolder(runs / k).checkpoint_steps(), default=0) < T_MAX}
+
+
+def interrupted_with_ctrl_c(runs: Path, attempts: int = 3) -> str:
+    """The grid's first session, stopped with Ctrl-C once a run has trained: its output. A tiny run can finish
+    between its first row and the signal on a loaded machine, leaving nothing to resume; the session is then
+    made again from nothing (a set-up retry: every assertion below still runs on the session kept)."""
+    for _ in range(attempts):
+        shutil.rmtree(runs, ignore_errors=True)
+        sweep = Sweep(sweep_command(runs))
+        wait_for(lambda: any(logged_training(runs, k) for k in KEYS), sweep, "training rows")
+        sweep.proc.send_signal(signal.SIGINT)
+        first = sweep.finish(600)
+        assert sweep.proc.returncode == 130, first
+        if resumable(runs):
+            return first
+    raise AssertionError(f"no run was left to resume in {attempts} sessions stopped with Ctrl-C")
+
+
 @pytest.fixture(scope="module")
 def finished_sweep(tmp_path_factory) -> tuple[Path, Path, str]:
     """The grid stopped with Ctrl-C, rerun and killed with SIGKILL, rerun to the end; (runs, sweep folder, output)."""
     runs = tmp_path_factory.mktemp("sweep") / "runs"
-    proc = start(sweep_command(runs))
-    wait_for(lambda: any(logged_training(runs, k) for k in KEYS), proc, "training rows")
-    proc.send_signal(signal.SIGINT)
-    first, _ = proc.communicate(timeout=600)
-    assert proc.returncode == 130, first
+    first = interrupted_with_ctrl_c(runs)
     assert "stopped; every run is resumable" in first
     (sweep_dir,) = (runs / "sweeps").iterdir()
     states = status(sweep_dir)
     assert {s["state"] for s in states.values()} <= {"interrupted", "pending", "done"}
     assert "interrupted" in {s["state"] for s in states.values()}
 
-    proc = start(sweep_command(runs))
+    to_resume = resumable(runs)
     touched = {k for k in KEYS if (runs / k).exists()}
-    # Kill the sweep process itself once a run it started (not one of the first session's) has trained.
-    wait_for(lambda: any(logged_training(runs, k) for k in set(KEYS) - touched), proc, "a new run's rows")
-    proc.send_signal(signal.SIGKILL)
-    second, _ = proc.communicate(timeout=60)
-    assert "resumed" in second  # the interrupted runs continued from their checkpoints
+    sweep = Sweep(sweep_command(runs))
+    # Kill the sweep process itself once every stopped run has been resumed and a run it started afresh (not
+    # one of the first session's) has trained.
+    wait_for(lambda: all(sweep.said(f"started {k} (resumed)") for k in to_resume)
+             and any(logged_training(runs, k) for k in set(KEYS) - touched), sweep, "resumed runs and a new run's rows")
+    sweep.proc.send_signal(signal.SIGKILL)
+    second = sweep.finish(60)
+    assert all(f"started {k} (resumed)" in second for k in to_resume)  # they continued from their checkpoints
 
-    proc = start(sweep_command(runs))
-    third, _ = proc.communicate(timeout=900)
-    assert proc.returncode == 0, third
+    sweep = Sweep(sweep_command(runs))
+    third = sweep.finish(900)
+    assert sweep.proc.returncode == 0, third
     return runs, sweep_dir, first + second + third
 
 

@@ -8,7 +8,6 @@ import math
 from enum import StrEnum
 from pathlib import Path
 
-import click
 import typer
 from rich import box
 from rich.console import Console
@@ -27,9 +26,12 @@ class Engine(StrEnum):
 
 
 class RunByDefault(TyperGroup):
-    """`trama sweep ARGS` means `trama sweep run ARGS` unless ARGS start with a subcommand (status)."""
+    """`trama sweep ARGS` means `trama sweep run ARGS` unless ARGS start with a subcommand (status).
 
-    def parse_args(self, ctx: click.Context, args: list[str]) -> list[str]:
+    TyperGroup is typer's documented hook for a custom group; the context is typer's own (typer carries its
+    click, and click itself is no dependency of ours)."""
+
+    def parse_args(self, ctx: typer.Context, args: list[str]) -> list[str]:
         if not args or (args[0] not in self.commands and args[0] not in ("--help", "-h")):
             args = ["run", *args]
         return super().parse_args(ctx, args)

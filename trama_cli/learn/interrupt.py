@@ -4,6 +4,10 @@ The first signal only records a stop request; the training loop checks it betwee
 latest checkpoint (with the replay buffer) and returns, so `trama train --resume` continues exactly. A
 second signal does not wait for the round: it raises KeyboardInterrupt at once, and the run keeps its
 previous checkpoint (checkpoints are written atomically, so none is ever half-written).
+
+A process started with SIGINT ignored keeps ignoring it: that is how a shell starts a background job of a
+script (`trama train ... &` in a job script, `nohup`), so a Ctrl-C meant for the script's foreground does
+not stop it. SIGTERM (`kill PID`) still checkpoints and exits 130. The sweep follows the same rule.
 """
 
 from __future__ import annotations
@@ -15,6 +19,11 @@ from contextlib import contextmanager
 from types import FrameType
 
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+def handled_stop_signals() -> tuple[int, ...]:
+    """The stop signals to take over now: SIGTERM always, SIGINT unless this process inherited it ignored."""
+    return tuple(s for s in STOP_SIGNALS if not (s == signal.SIGINT and signal.getsignal(s) == signal.SIG_IGN))
 
 
 class StopRequest:
@@ -46,7 +55,7 @@ def stop_on_signals() -> Iterator[StopRequest]:
             raise KeyboardInterrupt
         request.signum = signum
 
-    previous = {s: signal.signal(s, handle) for s in STOP_SIGNALS}
+    previous = {s: signal.signal(s, handle) for s in handled_stop_signals()}
     try:
         yield request
     finally:

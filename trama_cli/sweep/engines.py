@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Protocol
 
 from trama_cli.errors import UserError
+from trama_cli.learn.interrupt import handled_stop_signals
 from trama_cli.runs import RunFolder
 from trama_cli.sweep.folder import SweepFolder
 from trama_cli.sweep.grid import PlannedRun
@@ -224,7 +225,7 @@ class StopFlag:
         self._previous: dict[int, object] = {}
 
     def __enter__(self) -> StopFlag:
-        for sig in (signal.SIGINT, signal.SIGTERM):
+        for sig in handled_stop_signals():  # SIGINT stays ignored in a background job (learn/interrupt.py)
             self._previous[sig] = signal.signal(sig, self._handle)
         return self
 
