@@ -14,7 +14,9 @@
 #      from a clone: `trama table ood|training-time|prediction-accuracy`, `trama plot learning-curves|
 #      cumulative-return|task-returns|prediction-accuracy|clustering`, and tables/beside_paper.md (ours beside
 #      the paper's numbers, paper_numbers.csv).
-# Usage: bash results/surcomb4_1000000/collect.sh [--dry-run]   (--dry-run: print the finished runs and stop)
+# Usage: bash results/surcomb4_1000000/collect.sh [--dry-run | --tables-only]
+#   --dry-run: print the finished runs and stop; --tables-only: step 4 alone, from the committed summaries (no
+#   RUNS_DIR needed: what a clone can redo; class_input/ is kept as it is, since it needs the checkpoints).
 #   RUNS_DIR (default ~/trama-runs/surcomb4_1M), TRAMA (default: trama), EPISODES (50), REPS (50000),
 #   RESULTS_DIR (default: the folder of this script; where runs/, tables/ and figures/ go), PYTHON (default
 #   python3: the interpreter with trama_cli for the class-input script).
@@ -27,21 +29,24 @@ episodes=${EPISODES:-50}
 reps=${REPS:-50000}
 tasks="id,ood1..ood5"
 dry=0
+tables_only=0
 case "${1:-}" in
   "") ;;
   --dry-run) dry=1 ;;
-  *) echo "collect.sh: unknown argument '$1'; usage: bash collect.sh [--dry-run]" >&2; exit 2 ;;
+  --tables-only) tables_only=1 ;;
+  *) echo "collect.sh: unknown argument '$1'; usage: bash collect.sh [--dry-run | --tables-only]" >&2; exit 2 ;;
 esac
-[ -d "$runs/sweeps" ] || { echo "collect.sh: no sweeps under $runs (set RUNS_DIR)" >&2; exit 2; }
+[ "$tables_only" = 1 ] || [ -d "$runs/sweeps" ] || { echo "collect.sh: no sweeps under $runs (set RUNS_DIR)" >&2; exit 2; }
 
 finished=()
+[ "$tables_only" = 1 ] && runs="$(mktemp -d)" && mkdir "$runs/sweeps"  # no run to evaluate: summaries only
 for sweep in "$runs"/sweeps/*/; do
   while IFS= read -r path; do finished+=("$path"); done < <(
     $trama sweep status "$sweep" --json |
       python3 -c 'import json, sys; [print(r["path"]) for r in json.load(sys.stdin)["runs"] if r["state"] == "done"]')
 done
 echo "${#finished[@]} finished runs under $runs"
-[ ${#finished[@]} -gt 0 ] || exit 0
+[ ${#finished[@]} -gt 0 ] || [ "$tables_only" = 1 ] || exit 0
 printf '  %s\n' "${finished[@]}"
 [ "$dry" = 1 ] && exit 0
 
@@ -96,4 +101,8 @@ for sub in tables figures class_input; do
   mv "$new/$sub" "$here/$sub"
 done
 rmdir "$new"
-echo "wrote $here/tables and $here/figures from ${#finished[@]} finished runs"
+if [ "$tables_only" = 1 ]; then
+  echo "wrote $here/tables and $here/figures from the committed summaries in $summaries"
+else
+  echo "wrote $here/tables and $here/figures from ${#finished[@]} finished runs"
+fi

@@ -93,8 +93,46 @@ def test_probability_of_improvement_in_chunks_equals_one_pass():
     # 20 x 20 runs over 6 tasks gives chunks of 833 reps: the chunked CI is the one of a single pass.
     rng = np.random.default_rng(3)
     x, y = rng.normal(0.3, 1, (20, 6)), rng.normal(0, 1, (20, 6))
-    got = stats.probability_of_improvement(x, y, reps=2_000, seed=5)
+    got = stats.probability_of_improvement(x, y, reps=2_000, seed=5, unit="task")
     gen = np.random.default_rng(5)
     xd, yd = stats.stratified_draws(x, 2_000, gen), stats.stratified_draws(y, 2_000, gen)
     values = stats._poi(xd, yd)
     assert [got.lower, got.upper] == pytest.approx(np.quantile(values, [0.025, 0.975]), rel=1e-12)
+
+
+def test_model_draws_keep_each_models_row_whole():
+    scores = np.array([[1.0, 10.0], [2.0, 20.0], [3.0, 30.0]])
+    draws = stats.model_draws(scores, 400, np.random.default_rng(0))
+    assert draws.shape == (400, 3, 2)
+    assert np.all(draws[..., 1] == 10 * draws[..., 0])  # a draw never pairs one model's task 1 with another's task 2
+    assert set(np.unique(draws[..., 0])) == {1.0, 2.0, 3.0}
+    with pytest.raises(ValueError, match="unit must be one of"):
+        stats.bootstrap_ci(scores, unit="seed")
+
+
+def test_model_bootstrap_is_wider_than_the_stratified_one_on_correlated_tasks():
+    # One model good on every task, one bad: resampling within tasks mixes them and narrows the CI.
+    rng = np.random.default_rng(1)
+    skill = rng.normal(size=(4, 1))
+    scores = skill + 0.05 * rng.normal(size=(4, 6))
+    model = stats.bootstrap_ci(scores, "mean", reps=4000, unit="model")
+    task = stats.bootstrap_ci(scores, "mean", reps=4000, unit="task")
+    assert model.estimate == task.estimate
+    assert (model.upper - model.lower) > 1.5 * (task.upper - task.lower)
+
+
+def test_permutation_p_value_by_hand_and_its_floor():
+    x, y = np.array([[3.0, 3.0], [4.0, 4.0]]), np.array([[1.0, 1.0], [2.0, 2.0]])
+    # x holds the two best models: of the C(4, 2) = 6 splits only this one gives P = 1.
+    assert stats.permutation_p_value(x, y) == pytest.approx(1 / 6)
+    assert stats.permutation_p_value(y, x) == pytest.approx(1.0)
+    # 2 vs 4 models: the smallest p any data can give is 1 / C(6, 2) = 1/15.
+    best = np.array([[9.0], [8.0]])
+    assert stats.permutation_p_value(best, np.array([[1.0], [2.0], [3.0], [4.0]])) == pytest.approx(1 / 15)
+    # Identical models: every split ties the observed P = 0.5, so p = 1.
+    same = np.ones((3, 2))
+    assert stats.permutation_p_value(same, same) == 1.0
+    # Beyond max_exact splits it samples: close to the exact value.
+    a, b = np.arange(8.0)[:, None] + 0.5, np.arange(8.0)[:, None]
+    exact = stats.permutation_p_value(a, b)
+    assert abs(stats.permutation_p_value(a, b, max_exact=100, seed=3) - exact) < 0.15

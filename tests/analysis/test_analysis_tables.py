@@ -114,25 +114,43 @@ def test_combination_table_splits_each_task_by_unit_combination(rf):
     assert ood.combination_table(episodes.drop(columns="task_label"), ["ood1"], ["qmix"], set()) is None
 
 
-def test_robust_summary_iqm_and_poi(rf):
+def test_robust_summary_iqm_poi_and_p_values(rf):
     models = ood.per_model(_episodes(rf))
-    iqm_t, poi_t, frame = ood.robust_summary(models, ["surcomb4", "ood1"], ["trama", "qmix"], reps=500)
+    iqm_t, poi_t, p_t, frame = ood.robust_summary(models, ["surcomb4", "ood1"], ["trama", "qmix"], reps=500)
     # qmix per-model returns: A (2, 0), B (4, 1) -> IQM of {0, 1, 2, 4} = mean(1, 2) = 1.5
     assert iqm_t.cells[("IQM", "qmix")].mean == pytest.approx(1.5)
     # trama C (4, 2) vs qmix A, B: surcomb4 4 > 2 and 4 = 4 (half) -> 0.75; ood1 beats both -> 1.
     assert poi_t.cells[("trama", "qmix")].mean == pytest.approx((0.75 + 1.0) / 2)
     assert poi_t.cells[("qmix", "trama")].mean == pytest.approx((0.25 + 0.0) / 2)
-    assert set(frame["statistic"]) == {"iqm", "probability_of_improvement"}
+    # Splits of {A, B, C} into 1 vs 2: C alone gives 0.875, A alone 0, B (4, 1) alone vs A, C: surcomb4 0.75,
+    # ood1 0.5 -> 0.625. So P(trama > qmix) reaches 0.875 in 1 of 3 splits; the 2-model side's observed 0.125
+    # is the least of its three splits (0.125, 0.375, 1), so p = 1.
+    assert p_t.cells[("trama", "qmix")].mean == pytest.approx(1 / 3)
+    assert p_t.cells[("qmix", "trama")].mean == pytest.approx(1.0)
+    assert set(frame["statistic"]) == {"iqm", "probability_of_improvement"} and (frame["unit"] == "model").all()
     assert np.all(frame["lower"].dropna() <= frame["upper"].dropna())
-    # trama has one model: its IQM shows, its CI cells do not (a resampled single model is a point, not a CI).
-    assert iqm_t.text("IQM", "trama") != "-" and iqm_t.text("95% CI low", "trama") == "-"
-    assert iqm_t.text("95% CI high", "qmix") != "-"
-    assert "- = one model, no CI (trama)" in iqm_t.statistic
-    # The CSV agrees: no zero-width interval for a single model, in the IQM or in any P(X > Y) it is part of.
-    single = frame[(frame["a"] == "trama") | (frame["b"] == "trama")]
-    assert len(single) == 3 and single[["lower", "upper"]].isna().all().all()
-    qmix_iqm = frame[(frame["statistic"] == "iqm") & (frame["a"] == "qmix")].iloc[0]
-    assert qmix_iqm["lower"] < 1.5 < qmix_iqm["upper"] and (frame["reps"] == 500).all()
+    # Fewer than 3 models: the IQM shows, its CI cells do not (two models resample to at most three means).
+    assert iqm_t.text("IQM", "trama") != "-" and iqm_t.text("IQM 95% CI low", "trama") == "-"
+    assert iqm_t.text("IQM 95% CI high", "qmix") == "-"
+    assert "- = fewer than 3 models, no CI (trama, qmix)" in iqm_t.statistic
+    assert frame[["lower", "upper"]].isna().all().all()
+
+
+def test_robust_summary_shows_cis_from_three_models_and_normalises_per_task(rf):
+    episodes = _episodes(rf)
+    extra = episodes[episodes["run_id"] == "A"].assign(run_id="D", **{"return": lambda d: d["return"] + 1.0})
+    models = ood.per_model(pd.concat([episodes, extra], ignore_index=True))
+    iqm_t, _, _, frame = ood.robust_summary(models, ["surcomb4", "ood1"], ["qmix"], reps=500,
+                                            aggregates=("iqm", "mean"))
+    assert iqm_t.text("IQM 95% CI low", "qmix") != "-" and iqm_t.text("mean 95% CI high", "qmix") != "-"
+    mean = frame[(frame["statistic"] == "mean")].iloc[0]
+    # qmix A (2, 0), B (4, 1), D (3, 1): mean of the six = 11 / 6; whole-model draws stay within [1, 2.5].
+    assert mean["estimate"] == pytest.approx(11 / 6) and 1.0 <= mean["lower"] < 11 / 6 < mean["upper"] <= 2.5
+    # The normalised return divides each model's mean by the task's largest possible return.
+    from trama_cli.analysis.max_return import task_max_return
+
+    row = models[(models["run_id"] == "A") & (models["task"] == "ood1")].iloc[0]
+    assert row["return_normalised"] == pytest.approx(row["return_mean"] / task_max_return("ood1"))
 
 
 def test_a_cell_of_one_value_shows_no_spread():

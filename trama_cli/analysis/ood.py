@@ -22,8 +22,9 @@ IDENTITY_COLUMNS = ["label", "run_id"]
 
 
 def per_model(episodes: pd.DataFrame, threshold: float = DEFAULT_OOD_THRESHOLD) -> pd.DataFrame:
-    """One row per (label, run_id, task): episodes, mean return, win rate, and for TRAMA rows the mean
-    predictor confidence and the share of episodes with confidence < threshold (flagged OOD)."""
+    """One row per (label, run_id, task): episodes, mean return, win rate, the mean return divided by the
+    task's largest possible return (`return_normalised`: tasks of different scale pool fairly), and for TRAMA
+    rows the mean predictor confidence and the share of episodes with confidence < threshold (flagged OOD)."""
     missing = [c for c in IDENTITY_COLUMNS + ["task", "return", "won"] if c not in episodes.columns]
     if missing:
         raise UserError(f"eval rows lack {', '.join(missing)}; rerun `trama ood-eval`")
@@ -33,13 +34,26 @@ def per_model(episodes: pd.DataFrame, threshold: float = DEFAULT_OOD_THRESHOLD) 
     df["pred_confidence"] = df["pred_confidence"].astype(float)
     df["flagged_ood"] = np.where(df["pred_confidence"].isna(), np.nan, (df["pred_confidence"] < threshold).astype(float))
     grouped = df.groupby(IDENTITY_COLUMNS + ["task"], sort=False)
-    return grouped.agg(
+    out = grouped.agg(
         episodes=("return", "size"),
         return_mean=("return", "mean"),
         win_rate=("won", "mean"),
         pred_confidence=("pred_confidence", "mean"),
         flagged_ood_share=("flagged_ood", "mean"),
     ).reset_index()
+    best = {t: _max_return_or_nan(str(t)) for t in out["task"].unique()}
+    out["return_normalised"] = out["return_mean"] / out["task"].map(best).astype(float)
+    return out
+
+
+def _max_return_or_nan(task: str) -> float:
+    """The task's largest possible return (analysis/max_return.py), NaN for a task it cannot compute."""
+    from trama_cli.analysis.max_return import task_max_return
+
+    try:
+        return task_max_return(task)
+    except (UserError, KeyError):
+        return math.nan
 
 
 def row_name(task: str, id_tasks: set[str]) -> str:
@@ -143,52 +157,76 @@ def score_matrix(models: pd.DataFrame, label: str, tasks: Sequence[str], value: 
     return sub.to_numpy(dtype=float)
 
 
-def robust_summary(models: pd.DataFrame, tasks: Sequence[str], labels: Sequence[str], *, value: str = "return_mean",
-                   reps: int = 50_000, seed: int = 0) -> tuple[Table, Table, pd.DataFrame]:
-    """IQM over models x tasks with a stratified-bootstrap 95% CI per label, and P(row > column).
+VALUE_NAMES = {"return_mean": "return", "win_rate": "win rate", "return_normalised": "normalised return"}
 
-    Returns (IQM table, probability-of-improvement table, long frame of every interval:
-    statistic, value, a, b, estimate, lower, upper, n_runs_a, n_runs_b, reps). Both statistics resample
-    `reps` times. An interval needs two models on each side it resamples: with one, its bounds are NaN.
+
+def robust_summary(models: pd.DataFrame, tasks: Sequence[str], labels: Sequence[str], *, value: str = "return_mean",
+                   aggregates: Sequence[str] = ("iqm",), reps: int = 50_000, seed: int = 0,
+                   unit: str = "model") -> tuple[Table, Table, Table, pd.DataFrame]:
+    """Aggregates (IQM, mean) over models x tasks with a bootstrap 95% CI per label, P(row > column) and its
+    exact permutation p-value.
+
+    Returns (aggregate table, probability-of-improvement table, p-value table, long frame of every interval:
+    statistic, value, a, b, estimate, lower, upper, p_value, n_runs_a, n_runs_b, reps, unit). A draw
+    resamples whole models (`unit`, stats.UNITS): a model's task scores all come from one trained network.
+    A CI needs stats.MIN_MODELS_FOR_CI models on each side it resamples; with fewer, its cells stay "-" and
+    its bounds are NaN.
     """
     matrices = {lab: score_matrix(models, lab, tasks, value) for lab in labels}
     matrices = {lab: m for lab, m in matrices.items() if m.size}
-    what = "return" if value == "return_mean" else "win rate"
-    boot = f"95% stratified-bootstrap CI, {reps} reps, tasks as strata"
-    # Resampling one model per method gives a point, not an interval: such a method's CI cells stay empty
-    # ("-") rather than show a CI of zero width.
-    single = [lab for lab, m in matrices.items() if m.shape[0] < 2]
-    note = f"; - = one model, no CI ({', '.join(single)})" if single else ""
-    iqm_t = Table(
-        title=f"IQM of per-model {what} over tasks",
-        statistic=f"interquartile mean over models x {len(tasks)} tasks with its {boot}{note}",
-        rows=["IQM", "95% CI low", "95% CI high"], columns=list(matrices), best=None,
+    what = VALUE_NAMES[value]
+    resampled = "whole models" if unit == "model" else "models within each task"
+    boot = f"95% bootstrap CI resampling {resampled}, {reps} reps"
+    few = [lab for lab, m in matrices.items() if m.shape[0] < stats.MIN_MODELS_FOR_CI]
+    note = (f"; - = fewer than {stats.MIN_MODELS_FOR_CI} models, no CI ({', '.join(few)})") if few else ""
+    names = {"iqm": "IQM", "mean": "mean"}
+    rows = [f"{names[a]}{suffix}" for a in aggregates for suffix in ("", " 95% CI low", " 95% CI high")]
+    agg_t = Table(
+        title=f"{' and '.join(names[a] for a in aggregates)} of per-model {what} over tasks",
+        statistic=f"{' and '.join(names[a] for a in aggregates)} over models x {len(tasks)} tasks, each with its "
+                  f"{boot}{note}",
+        rows=rows, columns=list(matrices), best=None,
     )
     records = []
     for lab, m in matrices.items():
-        ci = stats.stratified_bootstrap_ci(m, "iqm", reps=reps, seed=seed)
-        iqm_t.cells[("IQM", lab)] = Cell(ci.estimate, n=m.shape[0])
-        if lab not in single:
-            iqm_t.cells[("95% CI low", lab)] = Cell(ci.lower, n=m.shape[0])
-            iqm_t.cells[("95% CI high", lab)] = Cell(ci.upper, n=m.shape[0])
-        lower, upper = (math.nan, math.nan) if lab in single else (ci.lower, ci.upper)
-        records.append(("iqm", lab, "", ci.estimate, lower, upper, m.shape[0], 0))
+        for agg in aggregates:
+            ci = stats.bootstrap_ci(m, agg, reps=reps, seed=seed, unit=unit)
+            agg_t.cells[(names[agg], lab)] = Cell(ci.estimate, n=m.shape[0])
+            shown = lab not in few
+            if shown:
+                agg_t.cells[(f"{names[agg]} 95% CI low", lab)] = Cell(ci.lower, n=m.shape[0])
+                agg_t.cells[(f"{names[agg]} 95% CI high", lab)] = Cell(ci.upper, n=m.shape[0])
+            lower, upper = (ci.lower, ci.upper) if shown else (math.nan, math.nan)
+            records.append((agg, lab, "", ci.estimate, lower, upper, math.nan, m.shape[0], 0))
+    square = {"rows": list(matrices), "columns": list(matrices), "row_header": "P(row > col)", "best": None}
     poi_t = Table(
         title=f"Probability of improvement ({what})",
-        statistic="P(row method > column method) between models, averaged over tasks; "
-                  f"the CSV beside it holds the {boot}, each method resampled on its own",
-        rows=list(matrices), columns=list(matrices), row_header="P(row > col)", best=None,
+        statistic="P(row method > column method) between models, averaged over tasks; the CSV beside it holds "
+                  f"the {boot}, each method resampled on its own (none below {stats.MIN_MODELS_FOR_CI} models), "
+                  "and the permutation p-value",
+        **square,
+    )
+    p_t = Table(
+        title=f"Permutation p-value of P(row > col) ({what})",
+        statistic="one-sided exact permutation test over model labels: the share of all splits of the two "
+                  "methods' models (rows kept whole) whose P(row > col) is at least the observed one; the "
+                  "smallest p possible is 1 / C(N+M, N), e.g. 0.014 with 4 vs 4 models and 0.067 with 2 vs 4",
+        **square,
     )
     for a, ma in matrices.items():
         for b, mb in matrices.items():
-            if a != b:
-                ci = stats.probability_of_improvement(ma, mb, reps=reps, seed=seed)
-                poi_t.cells[(a, b)] = Cell(ci.estimate, n=ma.shape[0])
-                lower, upper = (math.nan, math.nan) if {a, b} & set(single) else (ci.lower, ci.upper)
-                records.append(("probability_of_improvement", a, b, ci.estimate, lower, upper,
-                                ma.shape[0], mb.shape[0]))
+            if a == b:
+                continue
+            ci = stats.probability_of_improvement(ma, mb, reps=reps, seed=seed, unit=unit)
+            p_value = stats.permutation_p_value(ma, mb, seed=seed)
+            poi_t.cells[(a, b)] = Cell(ci.estimate, n=ma.shape[0])
+            p_t.cells[(a, b)] = Cell(p_value, n=ma.shape[0] + mb.shape[0])
+            lower, upper = (math.nan, math.nan) if {a, b} & set(few) else (ci.lower, ci.upper)
+            records.append(("probability_of_improvement", a, b, ci.estimate, lower, upper, p_value,
+                            ma.shape[0], mb.shape[0]))
     frame = pd.DataFrame.from_records(
-        records, columns=["statistic", "a", "b", "estimate", "lower", "upper", "n_runs_a", "n_runs_b"])
+        records, columns=["statistic", "a", "b", "estimate", "lower", "upper", "p_value", "n_runs_a", "n_runs_b"])
     frame.insert(1, "value", what)
     frame["reps"] = reps
-    return iqm_t, poi_t, frame
+    frame["unit"] = unit
+    return agg_t, poi_t, p_t, frame

@@ -6,9 +6,13 @@ Outputs in one folder:
     ood_models.csv                        one row per (label, run_id, task): the per-model means
     ood_return.{csv,md,tex}               the paper's return table (mean ± std across models, * = best)
     ood_win_rate.{csv,md,tex}             the paper's win-rate table
-    ood_iqm_return.{csv,md,tex}           IQM over models x tasks with a stratified-bootstrap 95% CI
+    ood_iqm_return.{csv,md,tex}           IQM over models x tasks with a 95% CI resampling whole models
+    ood_normalised_return.{csv,md,tex}    IQM and mean of the return normalised per task by its largest
+                                          possible return, with their CIs
     ood_poi_return.{csv,md,tex}           probability of improvement between methods
-    ood_intervals.csv                     every IQM / P(X>Y) interval, return and win rate
+    ood_poi_p_return.{csv,md,tex}         its exact permutation p-values over model labels
+    ood_intervals.csv                     every IQM / mean / P(X>Y) interval and p-value: return, normalised
+                                          return and win rate
     ood_combinations.{csv,md,tex}         return per unit combination within each task (rows carry task_label)
     ood_confidence.{csv,md,tex} + .png    TRAMA only: predictor confidence and flagged-OOD share, box plot
     ood_confidence_episodes.csv           the per-episode values behind the box plot
@@ -72,12 +76,17 @@ def write_ood_report(episodes: pd.DataFrame, out_dir: Path, *, tasks: Sequence[s
     for stem, table in ood.ood_tables(models, tasks, labels, id_tasks).items():
         paths += write_table(table, out_dir, stem)
     intervals = []
-    for value, short in (("return_mean", "return"), ("win_rate", "win_rate")):
-        iqm_t, poi_t, frame = ood.robust_summary(models, tasks, labels, value=value, reps=reps, seed=seed)
+    for value, aggregates in (("return_mean", ("iqm",)), ("return_normalised", ("iqm", "mean")),
+                              ("win_rate", ("iqm",))):
+        agg_t, poi_t, p_t, frame = ood.robust_summary(models, tasks, labels, value=value, aggregates=aggregates,
+                                                      reps=reps, seed=seed)
         intervals.append(frame)
         if value == "return_mean":  # the paper's point: compare on return (win rate hides near-wins)
-            paths += write_table(iqm_t, out_dir, f"ood_iqm_{short}")
-            paths += write_table(poi_t, out_dir, f"ood_poi_{short}")
+            paths += write_table(agg_t, out_dir, "ood_iqm_return")
+            paths += write_table(poi_t, out_dir, "ood_poi_return")  # P(X>Y) is the same on normalised returns
+            paths += write_table(p_t, out_dir, "ood_poi_p_return")
+        elif value == "return_normalised":
+            paths += write_table(agg_t, out_dir, "ood_normalised_return")
     write_csv_atomic(out_dir / "ood_intervals.csv", pd.concat(intervals, ignore_index=True))
     paths.append(out_dir / "ood_intervals.csv")
     combos = ood.combination_table(episodes, tasks, labels, id_tasks)

@@ -1,19 +1,35 @@
 """Evaluation statistics: the paper's mean ± std, plus the rliable-style robust aggregates.
 
-Scores for the robust aggregates are `[R, K]` matrices: R independent runs (seeds/models) by K tasks.
-Following Agarwal et al. (2021), tasks are strata: a bootstrap draw resamples runs with replacement
-*within each task*, and the aggregate is computed over the pooled `[R, K]` draw. rliable itself is not
-usable with pandas 3 (spec/ecosystem.md §5), so this is numpy/scipy; every draw comes from one seeded
-`np.random.Generator`, so CIs are reproducible.
+Scores for the robust aggregates are `[R, K]` matrices: R runs (seeds/models) by K tasks. What a bootstrap
+draw resamples depends on where the independence lies (`unit`):
+- "model": whole rows. An OOD table's K task scores of one row all come from the *same* trained model, so
+  they are correlated; resampling rows keeps that correlation, and the CI reflects how few models there are.
+  The default.
+- "task": rows within each task independently (Agarwal et al. 2021's stratified bootstrap, rliable's
+  default), right only when every task's runs are independent of the other tasks' (a separate training
+  per task).
+Below MIN_MODELS_FOR_CI runs a bootstrap CI says more than the runs can (two models give at most three
+distinct resamples of a mean), so callers print none. `permutation_p_value` is the exact permutation test
+of P(X > Y) over the model labels, which stays honest at any R. rliable itself is not usable with pandas 3
+(spec/ecosystem.md §5), so this is numpy/scipy; every draw comes from one seeded `np.random.Generator`, so
+CIs are reproducible.
 """
 
 from __future__ import annotations
 
+import itertools
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 from scipy import stats as sps
+
+MIN_MODELS_FOR_CI = 3
+"""Fewest runs per side for which a bootstrap CI is shown."""
+
+UNITS = ("model", "task")
+"""What a bootstrap draw resamples: whole model rows, or runs within each task (see the module docstring)."""
 
 STD_DDOF = 0
 """Std across runs uses ddof=0 (numpy's default, as the pymarl-lineage plots and the paper's tables)."""
@@ -96,26 +112,43 @@ def stratified_draws(scores: np.ndarray, reps: int, rng: np.random.Generator) ->
     return m[idx, np.arange(k)[None, None, :]]
 
 
-def stratified_bootstrap_ci(
+def model_draws(scores: np.ndarray, reps: int, rng: np.random.Generator) -> np.ndarray:
+    """Bootstrap draws [reps, R, K]: R whole rows (models, each with all its task scores) with replacement."""
+    m = _as_matrix(scores)
+    idx = rng.integers(0, m.shape[0], size=(reps, m.shape[0]))
+    return m[idx]
+
+
+def draws_by_unit(scores: np.ndarray, reps: int, rng: np.random.Generator, unit: str) -> np.ndarray:
+    if unit not in UNITS:
+        raise ValueError(f"unit must be one of {UNITS}, got {unit!r}")
+    return model_draws(scores, reps, rng) if unit == "model" else stratified_draws(scores, reps, rng)
+
+
+def bootstrap_ci(
     scores: np.ndarray,
     aggregate: str = "iqm",
     *,
+    unit: str = "model",
     reps: int = 50_000,
     confidence: float = 0.95,
     seed: int = 0,
 ) -> Interval:
-    """Point estimate of `aggregate` over a [R, K] score matrix and its percentile stratified-bootstrap CI.
-
-    reps=50_000 and the percentile method are rliable's `get_interval_estimates` defaults.
-    """
+    """Point estimate of `aggregate` over a [R, K] score matrix and its percentile-bootstrap CI, resampling
+    `unit` (UNITS). reps=50_000 and the percentile method are rliable's `get_interval_estimates` defaults."""
     m = _as_matrix(scores)
     agg = AGGREGATES[aggregate]
     point = float(agg(m[None])[0])
-    draws = stratified_draws(m, reps, np.random.default_rng(seed))
+    draws = draws_by_unit(m, reps, np.random.default_rng(seed), unit)
     values = agg(draws)
     alpha = (1.0 - confidence) / 2.0
     lo, hi = np.quantile(values, [alpha, 1.0 - alpha])
     return Interval(point, float(lo), float(hi))
+
+
+def stratified_bootstrap_ci(scores: np.ndarray, aggregate: str = "iqm", **kw: float) -> Interval:
+    """`bootstrap_ci` with runs resampled within each task (rliable's stratified bootstrap)."""
+    return bootstrap_ci(scores, aggregate, unit="task", **kw)
 
 
 def _poi(x: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -130,22 +163,23 @@ def probability_of_improvement(
     x: np.ndarray,
     y: np.ndarray,
     *,
+    unit: str = "model",
     reps: int = 2_000,
     confidence: float = 0.95,
     seed: int = 0,
 ) -> Interval:
     """P(X > Y): per task the Mann-Whitney U of x's runs over y's runs divided by N*M, averaged over tasks.
 
-    x [N, K] and y [M, K] share the K tasks (columns). The CI resamples x and y independently, each
-    stratified by task, as rliable's `probability_of_improvement` interval.
+    x [N, K] and y [M, K] share the K tasks (columns). The CI resamples x and y independently, each by
+    `unit`: whole models (default), or within each task as rliable's `probability_of_improvement` interval.
     """
     xm, ym = _as_matrix(x), _as_matrix(y)
     if xm.shape[1] != ym.shape[1]:
         raise ValueError(f"x and y must have the same tasks (columns): {xm.shape[1]} vs {ym.shape[1]}")
     point = float(_poi(xm, ym))
     rng = np.random.default_rng(seed)
-    xd = stratified_draws(xm, reps, rng)
-    yd = stratified_draws(ym, reps, rng)
+    xd = draws_by_unit(xm, reps, rng, unit)
+    yd = draws_by_unit(ym, reps, rng, unit)
     # In chunks: the pairwise comparison of one chunk is [chunk, N, M, K], which at 50k reps and tens of
     # runs per method would otherwise take gigabytes.
     chunk = max(1, 2_000_000 // (xm.shape[0] * ym.shape[0] * xm.shape[1]))
@@ -153,6 +187,31 @@ def probability_of_improvement(
     alpha = (1.0 - confidence) / 2.0
     lo, hi = np.quantile(values, [alpha, 1.0 - alpha])
     return Interval(point, float(lo), float(hi))
+
+
+def permutation_p_value(x: np.ndarray, y: np.ndarray, *, max_exact: int = 20_000, seed: int = 0) -> float:
+    """One-sided exact permutation p-value of P(X > Y) over model labels, in the direction "X better":
+    every way of splitting the N + M model rows into groups of N and M (rows stay whole) gives a P(X > Y);
+    p is the share of splits whose value is at least the observed one. The smallest p possible is
+    1 / C(N+M, N) (0.014 at 4 vs 4, 0.067 at 2 vs 4). Beyond `max_exact` splits, the observed split plus
+    that many random ones estimate it."""
+    xm, ym = _as_matrix(x), _as_matrix(y)
+    if xm.shape[1] != ym.shape[1]:
+        raise ValueError(f"x and y must have the same tasks (columns): {xm.shape[1]} vs {ym.shape[1]}")
+    pooled = np.concatenate([xm, ym])
+    n, total = xm.shape[0], pooled.shape[0]
+    observed = float(_poi(xm, ym))
+    if math.comb(total, n) <= max_exact:
+        splits = [list(c) for c in itertools.combinations(range(total), n)]
+    else:
+        rng = np.random.default_rng(seed)
+        splits = [list(range(n))] + [list(rng.permutation(total)[:n]) for _ in range(max_exact)]
+    hits = 0
+    for chosen in splits:
+        rest = np.setdiff1d(np.arange(total), chosen)
+        # a small tolerance: splits that tie the observed value must count, whatever the float rounding
+        hits += float(_poi(pooled[chosen], pooled[rest])) >= observed - 1e-12
+    return hits / len(splits)
 
 
 def bootstrap_mean_ci(
