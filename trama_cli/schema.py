@@ -108,6 +108,7 @@ EVAL_COLUMNS = [
 TRAMA_EVAL_COLUMNS = [
     "pred_confidence",  # share of (agent, step) predictions on the episode's majority predicted class
     "pred_majority_class",  # that majority class
+    "classifier_class",  # f_psi's class of the whole episode (the run's last clustering); -1 before one
 ]
 
 # run.json keys written at start and updated at the end of each session of a run.

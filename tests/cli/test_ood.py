@@ -162,3 +162,20 @@ def test_class_input_ablation_evaluates_trama_per_mode_into_its_own_files_and_co
         assert list(dict.fromkeys(again["column"])) == columns
     pd.testing.assert_frame_equal(ret, pd.read_csv(tmp_path / "xood_x.csv" / "ood_return.csv"))
 
+
+
+def test_fixed_class_input_evaluates_each_class_into_the_forced_class_report_not_the_tables(runs, tmp_path, fake_eval):
+    out = tmp_path / "ood"
+    res = invoke("ood-eval", runs, "--tasks", "id", "--episodes", 3, "--class-input", "predicted,fixed,oracle",
+                 "--out", out, "--reps", 200)
+    assert res.exit_code == 0, res.output
+    # n_cl = 4: each TRAMA model once predicted, once per class, once oracle; QMIX once.
+    modes = sorted(c[5] for c in fake_eval if c[5:])
+    assert modes == sorted(["fixed-0", "fixed-1", "fixed-2", "fixed-3", "oracle"] * 2)
+    assert sorted(p.name for p in runs.glob("surcomb4/trama/*seed1/eval/class-fixed-*.csv")) == [
+        f"class-fixed-{k}_ood_surcomb4.csv" for k in range(4)]
+    ret = pd.read_csv(out / "ood_return.csv")
+    assert list(dict.fromkeys(ret["column"])) == ["qmix", "trama", "trama (oracle class)"]
+    matrix = pd.read_csv(out / "forced_class_matrix.csv")
+    assert sorted(matrix["forced_class"].unique()) == [0, 1, 2, 3] and set(matrix["label"]) == {"trama"}
+    assert (out / "forced_class.png").is_file()

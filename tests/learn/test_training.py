@@ -128,6 +128,27 @@ def test_evaluate_with_random_class_input_is_its_own_reproducible_rows(tmp_path,
         evaluate_run(other.path, episodes=4, env_factory=factory, class_input="random")
 
 
+def test_oracle_and_fixed_class_inputs_on_a_clustered_run(tmp_path, make_config, make_cue_factory):
+    factory = make_cue_factory()
+    cfg = make_config("trama", t_max=900, extra=[
+        "trama.n_cl=3", "trama.n_codes=32", "trama.cluster_start_t_env=0", "trama.cluster_min_samples=40",
+        "trama.cluster_interval_episodes=40", "trama.classifier_epochs=50"])
+    run = RunFolder.create(tmp_path / "r", cfg)
+    train(cfg, run, factory)
+    predicted = evaluate_run(run.path, episodes=24, seed=1, env_factory=factory)
+    assert (predicted["classifier_class"] >= 0).all()  # f_psi labels every episode once the run clustered
+    oracle = evaluate_run(run.path, episodes=24, seed=1, env_factory=factory, class_input="oracle")
+    # The same draws, and per combination the majority of f_psi's classes of the predicted pass.
+    assert oracle["task_id"].tolist() == predicted["task_id"].tolist() and (oracle["class_input"] == "oracle").all()
+    for task_id, group in predicted.groupby("task_id"):
+        counts = group["classifier_class"].value_counts()
+        want = min(counts[counts == counts.max()].index)
+        assert (oracle.loc[oracle["task_id"] == task_id, "oracle_class"] == want).all()
+    fixed = evaluate_run(run.path, episodes=24, seed=1, env_factory=factory, class_input="fixed-1")
+    assert (fixed["class_input"] == "fixed-1").all() and fixed["task_id"].tolist() == predicted["task_id"].tolist()
+    assert fixed.equals(evaluate_run(run.path, episodes=24, seed=1, env_factory=factory, class_input="fixed-1"))
+
+
 def test_evaluate_rejects_a_task_with_other_shapes(tmp_path, make_config, make_cue_factory):
     cfg = make_config("qmix", t_max=300)
     run = RunFolder.create(tmp_path / "r", cfg)

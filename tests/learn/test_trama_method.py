@@ -120,6 +120,47 @@ def test_random_class_input_feeds_a_held_uniform_class_and_records_the_predictor
         m.set_class_input("zero")
 
 
+def _greedy_classes(m, c, eps):
+    last = torch.cat([torch.full_like(eps.actions[:, :1], -1), eps.actions], dim=1)
+    inputs = build_agent_inputs(eps.obs, last, c.spec.n_actions)[:, : eps.max_t]
+    with torch.no_grad():
+        return m.predictor(inputs)[0].argmax(-1)  # [B, T, A]
+
+
+def test_fixed_oracle_and_matched_random_class_inputs(make_config, make_cue_factory):
+    c = build(_cfg(make_config), make_cue_factory())
+    m = c.method
+    seen = _class_inputs_seen(m)
+    # fixed-<k>: every agent on k at every step; a class the run lacks is refused.
+    m.set_class_input("fixed-2")
+    eps, _ = run_episodes(c.test_env, c.agent, m, epsilon=0.0, test=True, generator=c.explore_gen)
+    assert len(seen) == eps.max_t and all(bool((k == 2).all()) for k in seen)
+    with pytest.raises(UserError, match="the run has classes 0..2"):
+        m.set_class_input("fixed-3")
+    # oracle: the class of each env's task id, from the table, held for the episode.
+    seen.clear()
+    table = torch.tensor([2, 0, 1, 1, 0, 2, 1, 0])
+    m.set_class_input("oracle", oracle_classes=table)
+    eps, _ = run_episodes(c.test_env, c.agent, m, epsilon=0.0, test=True, generator=c.explore_gen)
+    want = table[eps.task_ids.long()][:, None].expand(-1, c.spec.n_agents)
+    assert all(torch.equal(k, want) for k in seen)
+    # matched-random: per agent and episode a held uniform class, or (with probability 1/n_cl) pi_zeta's own.
+    seen.clear()
+    m.set_class_input("matched-random", torch.Generator().manual_seed(7))
+    eps, _ = run_episodes(c.test_env, c.agent, m, epsilon=0.0, test=True, generator=c.explore_gen)
+    gen = torch.Generator().manual_seed(7)
+    shape = (eps.obs.shape[0], c.spec.n_agents)
+    drawn, keep = torch.randint(3, shape, generator=gen), torch.rand(shape, generator=gen) < 1 / 3
+    assert 0 < int(keep.sum()) < keep.numel()
+    greedy = _greedy_classes(m, c, eps)
+    for t, k in enumerate(seen):
+        live = eps.filled[:, t]
+        assert torch.equal(k[live], torch.where(keep, greedy[:, t], drawn)[live])
+    # The classes recorded are pi_zeta's in every mode.
+    acted = eps.filled[..., None].expand_as(greedy)
+    assert torch.equal(eps.fields[CLASS_FIELD][:, : eps.max_t].long()[acted], greedy[acted])
+
+
 def test_constant_class_ablation_feeds_class_zero_everywhere_and_keeps_pi_zeta(make_config, make_cue_factory):
     c = build(_cfg(make_config, ["trama.constant_class=true"]), make_cue_factory())
     m = c.method

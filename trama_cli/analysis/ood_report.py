@@ -16,6 +16,8 @@ Outputs in one folder:
     ood_combinations.{csv,md,tex}         return per unit combination within each task (rows carry task_label)
     ood_confidence.{csv,md,tex} + .png    TRAMA only: predictor confidence and flagged-OOD share, box plot
     ood_confidence_episodes.csv           the per-episode values behind the box plot
+    forced_class_*                        with `--class-input fixed` rows: the forced-class matrix
+                                          (analysis/forced_class.py); those rows are no column of the tables
 """
 
 from __future__ import annotations
@@ -67,6 +69,10 @@ def write_ood_report(episodes: pd.DataFrame, out_dir: Path, *, tasks: Sequence[s
                      id_tasks: set[str], threshold: float = ood.DEFAULT_OOD_THRESHOLD, pdf: bool = False,
                      reps: int = 50_000, seed: int = 0) -> list[Path]:
     """Write the files listed in the module docstring; returns their paths."""
+    from trama_cli.analysis.forced_class import write_forced_class_report
+
+    forced = write_forced_class_report(episodes, out_dir, pdf=pdf)
+    episodes = episodes[episodes["label"].isin(labels)]  # forced-class rows have their own report
     models = ood.per_model(episodes, threshold)
     out_dir.mkdir(parents=True, exist_ok=True)
     paths: list[Path] = []
@@ -96,7 +102,7 @@ def write_ood_report(episodes: pd.DataFrame, out_dir: Path, *, tasks: Sequence[s
     if conf is not None:
         paths += write_table(conf, out_dir, "ood_confidence")
         paths += _confidence_boxplot(episodes, out_dir, tasks, id_tasks, threshold, pdf)
-    return paths
+    return paths + forced
 
 
 def _confidence_boxplot(episodes: pd.DataFrame, out_dir: Path, tasks: Sequence[str], id_tasks: set[str],

@@ -298,7 +298,8 @@ def table_labels(groups: Sequence[str], present: set[str]) -> list[str]:
     """Table columns: each config group, then its ablated-class-input labels found among `present`."""
     from trama_cli.trama.config import CLASS_INPUTS
 
-    ablated = [m for m in CLASS_INPUTS if m != "predicted"]
+    # forced-class rows (`fixed-<k>`) make no column: the forced-class report reads them
+    ablated = [m for m in CLASS_INPUTS if m not in ("predicted", "fixed")]
     return [name for group in dict.fromkeys(groups)
             for name in [group] + [ablated_label(group, m) for m in ablated] if name == group or name in present]
 

@@ -45,7 +45,7 @@ def ood_eval(
     backend: Backend = typer.Option(None, "--backend", help=f"{BACKEND_HELP} Default: each run's backend."),
     device: str = typer.Option(None, "--device", help=f"{DEVICE_HELP} Default: auto."),
     sim_device: str = typer.Option(None, "--sim-device", help=f"{SIM_DEVICE_HELP} Default: cpu."),
-    class_input: str = typer.Option("predicted", "--class-input", metavar="<modes>", help="TRAMA: what the agents get as class input, comma-separated: predicted (the method), random (ablation: a uniform class per agent and episode). Each mode is its own table column; other methods are evaluated once."),
+    class_input: str = typer.Option("predicted", "--class-input", metavar="<modes>", help="TRAMA: what the agents get as class input, comma-separated: predicted (the method); random (a uniform class per agent and episode, held); matched-random (pi_zeta's class with probability 1/n_cl per agent and episode, else random); oracle (the class f_psi gives the episode's unit combination); fixed (once per class k, every agent on k: the forced-class matrix, forced_class_* files). Each mode but fixed is its own table column; other methods are evaluated once."),
 ) -> None:
     """Evaluate every model on each task of SPEC; write per-episode rows and the OOD tables.
 

@@ -19,7 +19,7 @@ from trama_cli.config import METHOD_NAMES, Config
 from trama_cli.errors import UserError
 from trama_cli.learn.experiment import evaluate, new_run, resolve_new_config, resume_run
 from trama_cli.presets import preset_help
-from trama_cli.trama.config import ABLATIONS, CLASS_INPUTS
+from trama_cli.trama.config import ABLATIONS, parse_class_input
 
 # torch and the learn/ stack load inside the commands, so `--help` and input errors return at once.
 if TYPE_CHECKING:
@@ -265,11 +265,10 @@ def register(app: App) -> None:
         backend: Backend = typer.Option(None, "--backend", help=f"{BACKEND_HELP} Default: the run's backend."),
         device: str = typer.Option("auto", "--device", help=DEVICE_HELP),
         sim_device: str = typer.Option("cpu", "--sim-device", help=SIM_DEVICE_HELP),
-        class_input: str = typer.Option("predicted", "--class-input", help="TRAMA: predicted (the method) or random (ablation: a uniform class per agent and episode; rows to eval/class-random_*.csv)."),
+        class_input: str = typer.Option("predicted", "--class-input", help="TRAMA: predicted (the method), random, matched-random, oracle or fixed-<k> (see `trama ood-eval --help`; rows to eval/class-<mode>_*.csv)."),
     ) -> None:
         """Greedy episodes of a saved policy; per-episode rows under RUN_DIR/eval/, mean ± std printed."""
-        if class_input not in CLASS_INPUTS:
-            raise UserError(f"--class-input: unknown mode {class_input!r}; valid: {', '.join(CLASS_INPUTS)}")
+        parse_class_input(class_input)  # one line naming the valid modes
         frame, out, s = evaluate(run_dir, checkpoint=checkpoint, task=task, episodes=episodes, seed=seed,
                                  backend=None if backend is None else backend.value, device=device,
                                  sim_device=sim_device, class_input=class_input)

@@ -25,6 +25,7 @@ from trama_cli.learn.methods import EnvSpec, Method
 from trama_cli.learn.runner import run_episodes
 from trama_cli.nets.agent import RNNAgent
 from trama_cli.runs import RunFolder, atomic_write_text
+from trama_cli.trama.config import parse_class_input
 
 MAX_ENVS_PER_ROUND = 64
 MAX_SC2_ENVS_PER_ROUND = 8
@@ -93,8 +94,10 @@ def evaluate_run(
 
     Returns one row per episode: schema.EVAL_COLUMNS, then schema.TRAMA_EVAL_COLUMNS (NaN unless the
     method fills them) and any other method columns. Same arguments, same machine: same rows.
-    `class_input` (TRAMA only, trama_method.CLASS_INPUTS): "random" ablates the agents' class input; those
-    rows add a `class_input` column, the default ones are as without it.
+    `class_input` (TRAMA only, trama/config.py CLASS_INPUTS, `fixed-<k>` for one class): any mode but
+    "predicted" ablates or forces the agents' class input; those rows add a `class_input` column (and
+    `oracle_class` under "oracle", whose map comes from a predicted-class pass over the same draws), the
+    default ones are as without it.
     """
     from trama_cli.errors import UserError
 
@@ -103,18 +106,40 @@ def evaluate_run(
     run_cfg = RunFolder.open(Path(run_dir)).load_config()
     task_name = task or run_cfg.task
     n_envs = envs_per_round(episodes, backend or run_cfg.env.backend)
-    policy = load_policy(run_dir, task_name, n_envs, seed, checkpoint, env_factory, backend=backend, device=device,
-                         sim_device=sim_device)
-    try:
-        if class_input != "predicted":
-            set_class_input(policy, class_input, seed)
-            return _episode_rows(policy, task_name, episodes, n_envs, seed).assign(class_input=class_input)
-        return _episode_rows(policy, task_name, episodes, n_envs, seed)
-    finally:
-        close_env(policy.env)  # the sc2 backend ends its games
+
+    def play(mode: str, oracle: torch.Tensor | None = None) -> pd.DataFrame:
+        # a fresh env from the eval seed each time: every mode meets the same episode draws
+        policy = load_policy(run_dir, task_name, n_envs, seed, checkpoint, env_factory, backend=backend,
+                             device=device, sim_device=sim_device)
+        try:
+            if mode != "predicted":
+                set_class_input(policy, mode, seed, oracle)
+            return _episode_rows(policy, task_name, episodes, n_envs, seed)
+        finally:
+            close_env(policy.env)  # the sc2 backend ends its games
+
+    if class_input == "predicted":
+        return play("predicted")
+    if parse_class_input(class_input)[0] == "oracle":
+        classes = oracle_classes(play("predicted"))
+        rows = play("oracle", classes)
+        return rows.assign(class_input=class_input, oracle_class=classes.numpy()[rows["task_id"].to_numpy()])
+    return play(class_input).assign(class_input=class_input)
 
 
-def set_class_input(policy: LoadedPolicy, class_input: str, seed: int) -> None:
+def oracle_classes(rows: pd.DataFrame) -> torch.Tensor:
+    """[n_task_ids] long: per task id (unit combination) the majority of f_psi's classes (`classifier_class`) of
+    its episodes in `rows`, the lowest class on a tie; -1 where no episode of it has one."""
+    known = rows[rows["classifier_class"] >= 0] if "classifier_class" in rows else rows.iloc[0:0]
+    n_ids = int(rows["task_id"].max()) + 1 if len(rows) else 0
+    out = torch.full((max(n_ids, 1),), -1, dtype=torch.long)
+    for task_id, classes in known.groupby("task_id")["classifier_class"]:
+        counts = classes.astype(int).value_counts()
+        out[int(task_id)] = int(counts[counts == counts.max()].index.min())
+    return out
+
+
+def set_class_input(policy: LoadedPolicy, class_input: str, seed: int, oracle: torch.Tensor | None = None) -> None:
     """Switch a TRAMA policy's class input; the draws have their own stream of the eval seed, so the
     environment's and the predicted runs' randomness are those of the default evaluation."""
     from trama_cli.errors import UserError
@@ -122,7 +147,8 @@ def set_class_input(policy: LoadedPolicy, class_input: str, seed: int) -> None:
 
     if not isinstance(policy.method, TramaMethod):
         raise UserError(f"--class-input {class_input} applies to TRAMA runs only; this run is {policy.cfg.method}")
-    policy.method.set_class_input(class_input, torch.Generator().manual_seed(derive_seed(seed, "class-input")))
+    policy.method.set_class_input(class_input, torch.Generator().manual_seed(derive_seed(seed, "class-input")),
+                                  oracle_classes=oracle)
 
 
 def _episode_rows(policy: LoadedPolicy, task_name: str, episodes: int, n_envs: int, seed: int) -> pd.DataFrame:

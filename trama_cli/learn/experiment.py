@@ -273,13 +273,21 @@ def check_out_dir(out: Path) -> None:
         raise UserError(f"--out {out} is a file; pass a folder")
 
 
+def class_modes(class_inputs: Sequence[str], run: Run) -> list[str]:
+    """The evaluations `--class-input` asks of one TRAMA run: `fixed` becomes fixed-0..fixed-(n_cl-1)."""
+    from trama_cli.trama.config import class_input_modes
+
+    return [m for mode in class_inputs for m in class_input_modes(mode, run.n_cl or 2)]
+
+
 def ood_eval(runs: list[Run], task_list: list[str], *, episodes: int, seed: int, checkpoint: str,
              backend: str | None = None, device: str | None = None, sim_device: str | None = None,
              on_job: Callable[[int, int, str], None] | None = None,
              class_inputs: Sequence[str] = ("predicted",)) -> OodEvaluation:
     """Evaluate every run on each task of the parsed SPEC `task_list` (`id`: the run's own task).
 
-    TRAMA runs are evaluated once per `class_inputs` mode (trama_method.CLASS_INPUTS), other methods once.
+    TRAMA runs are evaluated once per `class_inputs` mode (trama/config.py CLASS_INPUTS; `fixed` once per
+    class), other methods once.
     Each run's rows go to RUN_DIR/eval/<runs_index.ood_eval_file>, written only once every evaluation
     succeeded; ablated rows are labelled `<group> (random class)`. A run without the checkpoint is left out
     with a warning (UserError when none has it). `on_job(done, total, what)` is told before each evaluation
@@ -298,7 +306,7 @@ def ood_eval(runs: list[Run], task_list: list[str], *, episodes: int, seed: int,
     group_of = model_groups(runs)  # models are pooled by config, not by label alone
     on_backend = {} if backend is None else {"backend": backend}  # default: each run's own backend
     jobs = [(run, task, mode) for run in runs for task in resolve_for_run(task_list, run.task)
-            for mode in (class_inputs if run.method == "trama" else ("predicted",))]
+            for mode in (class_modes(class_inputs, run) if run.method == "trama" else ("predicted",))]
     per_run: list[tuple[Path, str, pd.DataFrame]] = []
     skipped: dict[Path, str] = {}
     for done, (run, task, mode) in enumerate(jobs):

@@ -76,6 +76,9 @@ class RolloutContext:
     t: int
     running: torch.Tensor  # [B] bool
     test: bool
+    task_ids: torch.Tensor | None = None
+    """[B] the env's task id of each episode. Only evaluation-time controls may read it (TRAMA's oracle class
+    input): what the agents see in training never depends on it."""
 
 
 class Method:

@@ -52,17 +52,19 @@ def run_episodes(
     unless `test`; returns them padded to the longest, plus their outcomes."""
     b, a, n = env.n_envs, int(env.env_info["n_agents"]), int(env.env_info["n_actions"])
     net = agent.device  # the networks' device; obs, avail and running come on the env's
-    h = last_actions = mstate = None
+    h = last_actions = mstate = task_ids = None
 
     def choose(t: int, obs: torch.Tensor, avail: torch.Tensor,
                running: torch.Tensor) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-        nonlocal h, last_actions, mstate
+        nonlocal h, last_actions, mstate, task_ids
         if t == 0:  # after the env's reset, keeping the order of any random draws
             h = agent.initial_state(b * a).view(b, a, -1)
             last_actions = torch.full((b, a), -1, dtype=torch.long, device=obs.device)
             mstate = method.rollout_begin(b, test)
+            task_ids = env.task_ids().clone() if test else None  # evaluation controls only (RolloutContext)
         inputs = build_agent_inputs(obs, last_actions, n).to(net)
-        extra, step_values, mstate = method.rollout_step(inputs, mstate, RolloutContext(t, running.clone(), test))
+        ctx = RolloutContext(t, running.clone(), test, task_ids)
+        extra, step_values, mstate = method.rollout_step(inputs, mstate, ctx)
         if extra is not None:
             inputs = torch.cat([inputs, extra], dim=-1)
         q, h = agent.step(inputs, h)

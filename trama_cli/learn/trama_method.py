@@ -45,7 +45,7 @@ from trama_cli.nets.trajectory_class import (
 from trama_cli.nets.vqvae import StateVQVAE, codes_in_use
 from trama_cli.trama.classifier import ClassifierTrainer
 from trama_cli.trama.clustering import ClusterResult, TrajectoryClusterer
-from trama_cli.trama.config import CLASS_INPUTS
+from trama_cli.trama.config import parse_class_input
 from trama_cli.trama.coverage import batch_coverage_weights
 from trama_cli.trama.embedding import trajectory_embedding
 from trama_cli.trama.vqvae_step import vqvae_step
@@ -106,9 +106,10 @@ class TramaMethod(Method):
         self._last_vq_losses: dict[str, float] = {}  # losses of the latest VQ-VAE step (none before the first)
         self._class_input = "predicted"  # evaluation only: set_class_input
         self._class_input_gen: torch.Generator | None = None
+        self._oracle_classes: torch.Tensor | None = None
         # Training rollouts of the latest round: how often the sampled class was pi_zeta's argmax, and its
         # mean top probability (the tests act on the argmax, training on a sample).
-        self._sampling = torch.zeros(3, dtype=torch.float64)  # agreements, top-probability sum, agent-steps
+        self._sampling = torch.zeros(3, dtype=torch.float64, device="cpu")  # agreements, top-probability sum, agent-steps
 
     @property
     def n_cl(self) -> int:
@@ -160,23 +161,41 @@ class TramaMethod(Method):
         return self.tc.predictor_loss_coef * ce, {}
 
     # --- rollouts ---------------------------------------------------------------------------------------
-    def set_class_input(self, mode: str, generator: torch.Generator | None = None) -> None:
-        """What the agents act on in later test rollouts (CLASS_INPUTS); `random` draws from `generator`.
+    def set_class_input(self, mode: str, generator: torch.Generator | None = None, *,
+                        oracle_classes: torch.Tensor | None = None) -> None:
+        """What the agents act on in later test rollouts (trama/config.py CLASS_INPUTS; `fixed-<k>` for one
+        class). `random` and `matched-random` draw from `generator`; `oracle` takes `oracle_classes` [n_task_ids]
+        long, the class per task id of the env (-1: none known, the agents then act on pi_zeta's class).
         An evaluation-time switch: training rollouts always use pi_zeta's class."""
-        if mode not in CLASS_INPUTS:
-            raise UserError(f"unknown class input {mode!r}; valid: {', '.join(CLASS_INPUTS)}")
-        if mode == "random" and generator is None:
-            raise ValueError("class input 'random' needs a generator")
+        base, k = parse_class_input(mode)
+        if base in ("random", "matched-random") and generator is None:
+            raise ValueError(f"class input {base!r} needs a generator")
+        if base == "fixed" and not 0 <= k < self.n_cl:
+            raise UserError(f"class input {mode}: the run has classes 0..{self.n_cl - 1}")
+        if base == "oracle" and oracle_classes is None:
+            raise ValueError("class input 'oracle' needs oracle_classes")
         self._class_input, self._class_input_gen = mode, generator
+        self._oracle_classes = oracle_classes
 
     def rollout_begin(self, n_envs: int, test: bool) -> Any:
         h = self.predictor.initial_hidden(n_envs, self.spec.n_agents, device=self.device)
         if not test:
-            self._sampling = torch.zeros(3, dtype=torch.float64)
-        if not (test and self._class_input == "random"):
-            return h, None
-        drawn = torch.randint(self.n_cl, (n_envs, self.spec.n_agents), generator=self._class_input_gen)
-        return h, drawn.to(self.device)
+            self._sampling = torch.zeros(3, dtype=torch.float64, device="cpu")
+        base, k = parse_class_input(self._class_input) if test else ("predicted", None)
+        shape = (n_envs, self.spec.n_agents)
+        gen = self._class_input_gen
+        if base == "random":
+            return h, torch.randint(self.n_cl, shape, generator=gen, device=gen.device).to(self.device)
+        if base == "matched-random":
+            # one draw each for the held class and the keep coin, in that order: -1 marks "act on pi_zeta's"
+            drawn = torch.randint(self.n_cl, shape, generator=gen, device=gen.device)
+            keep = torch.rand(shape, generator=gen, device=gen.device) < 1.0 / self.n_cl
+            return h, torch.where(keep, -1, drawn).to(self.device)
+        if base == "fixed":
+            return h, torch.full(shape, k, dtype=torch.long, device=self.device)
+        if base == "oracle":
+            return h, "oracle"  # the classes come with the first step's task ids
+        return h, None
 
     def rollout_step(
         self, inputs: torch.Tensor, state: Any, ctx: RolloutContext
@@ -187,7 +206,10 @@ class TramaMethod(Method):
         k = select_class(logits, greedy=ctx.test, generator=self.generator)
         if not ctx.test:
             self._count_sampling(logits, k, ctx.running)
-        acted_on = k if drawn is None else drawn
+        if isinstance(drawn, str):  # oracle: the class of each env's unit combination, held for the episode
+            table = self._oracle_classes.to(self.device)
+            drawn = table[ctx.task_ids.to(self.device).long()][:, None].expand_as(k).clone()
+        acted_on = k if drawn is None else torch.where(drawn >= 0, drawn, k)
         if self.tc.constant_class:
             acted_on = torch.zeros_like(k)
         return self.class_repr(acted_on), {CLASS_FIELD: k}, (h, drawn)
@@ -307,7 +329,11 @@ class TramaMethod(Method):
 
     def eval_columns(self, episodes: Episodes) -> dict[str, torch.Tensor]:
         majority, confidence = majority_class(episodes.fields[CLASS_FIELD][:, : episodes.max_t], episodes.filled, self.k_max)
-        return {"pred_majority_class": majority.double(), "pred_confidence": confidence}
+        # f_psi's class of the whole episode (-1 before the first clustering): which class the run's last
+        # clustering gives each unit combination (the forced-class matrix and the oracle control read it)
+        classifier = self.label_with_classifier(self.encode(episodes)).cpu()
+        return {"pred_majority_class": majority.double(), "pred_confidence": confidence,
+                "classifier_class": classifier.double()}
 
     # --- checkpoints ------------------------------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:

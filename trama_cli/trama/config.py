@@ -20,10 +20,34 @@ ABLATIONS: dict[str, dict[str, object]] = {
     "constant-class": {"constant_class": True},
 }
 
-CLASS_INPUTS = ("predicted", "random")
-"""At evaluation (`trama ood-eval --class-input`), what the agents get as class input: `predicted` is
-pi_zeta's class (the method); `random` a class drawn uniformly per agent at the start of each episode and held
-(an ablation: the same g vectors, no information about the trajectory). Not a training setting."""
+CLASS_INPUTS = ("predicted", "random", "matched-random", "fixed", "oracle")
+"""At evaluation (`trama ood-eval --class-input`), what the agents get as class input; pi_zeta always runs and
+its classes are recorded, so its confidence is reported as usual. Not a training setting.
+- `predicted`: pi_zeta's class (the method).
+- `random`: a class drawn uniformly per agent at the start of each episode and held (the same g vectors, no
+  information about the trajectory).
+- `matched-random`: per agent and episode, with probability 1/n_cl pi_zeta's class at every step (as trained),
+  otherwise a uniform class drawn at the start and held: the agents act on their own prediction as often as
+  under `random` by chance, but then with its timing.
+- `fixed`: every agent acts on one class k for the whole episode, once per k = 0..n_cl-1 (`fixed-<k>` rows):
+  the forced-class matrix, return per (k, unit combination).
+- `oracle`: every agent acts on the class its episode's unit combination maps to, the majority of f_psi's
+  classes (trained on the run's last clustering) over that combination's greedy episodes with the predicted
+  class; the control for "g unreliable" against "g unused"."""
+
+
+def class_input_modes(text: str, n_cl: int) -> list[str]:
+    """One mode of CLASS_INPUTS as the per-evaluation modes it stands for: `fixed` -> fixed-0..fixed-(n_cl-1)."""
+    return [f"fixed-{k}" for k in range(n_cl)] if text == "fixed" else [text]
+
+
+def parse_class_input(mode: str) -> tuple[str, int | None]:
+    """"fixed-2" -> ("fixed", 2); other modes -> (mode, None). Unknown modes are UserErrors."""
+    base, _, k = mode.partition("-") if mode.startswith("fixed-") else (mode, "", "")
+    if base not in CLASS_INPUTS or (base == "fixed" and not k.isdigit()):
+        raise UserError(f"unknown class input {mode!r}; valid: {', '.join(CLASS_INPUTS)} (fixed as fixed-<k> per class)")
+    return base, int(k) if base == "fixed" else None
+
 
 _CHOICES: dict[str, tuple[str, ...]] = {
     "mixer": ("qplex", "qmix"),
