@@ -64,7 +64,8 @@ def test_only_finished_runs_are_evaluated_and_copied(collected):
     for run in copied:
         files = {p.name for p in (results / run).rglob("*") if p.is_file()}
         ablated = {f"class-random_ood_{t}.csv" for t in TASKS} if "trama" in run else set()  # TRAMA only
-        assert files == {"config.yaml", "run.json", "metrics.csv"} | {f"ood_{t}.csv" for t in TASKS} | ablated
+        assert files == {"config.yaml", "run.json", "metrics.csv", "model.pt"} | {f"ood_{t}.csv" for t in TASKS} | ablated
+        assert (results / run / "model.pt").stat().st_size < 1_000_000
         rows = pd.read_csv(results / run / "eval" / "ood_ood3.csv")
         assert len(rows) == 2  # EPISODES=2 greedy episodes
     assert not (runs / "surcomb4" / "qmix" / "qmix_seed1" / "eval").exists()  # the pending run: not evaluated
@@ -103,6 +104,21 @@ def test_a_rerun_evaluates_nothing_again(collected):
     assert again.returncode == 0, again.stderr
     assert "ood-eval" not in again.stdout
     assert {p: p.stat().st_mtime_ns for p in runs.glob("surcomb4/*/*/eval/*.csv")} == evals
+
+
+def test_a_clone_rebuilds_the_ood_tables_from_the_committed_models(collected, tmp_path):
+    _, results, _ = collected
+    clone = tmp_path / "clone"
+    shutil.copytree(results, clone)
+    for rows in clone.glob("runs/surcomb4/*/*/eval/*.csv"):
+        rows.unlink()  # nothing but the summaries and their models
+    res = collect(tmp_path / "no-runs", clone, "--from-models")
+    assert res.returncode == 0, res.stdout + res.stderr
+    for original in results.glob("runs/surcomb4/*/*/eval/*.csv"):
+        again = pd.read_csv(clone / original.relative_to(results))
+        pd.testing.assert_frame_equal(again.drop(columns="checkpoint"), pd.read_csv(original).drop(columns="checkpoint"))
+    for table in ("ood_return.csv", "ood_win_rate.csv", "ood_intervals.csv"):
+        pd.testing.assert_frame_equal(pd.read_csv(clone / "tables" / table), pd.read_csv(results / "tables" / table))
 
 
 def test_bad_arguments_exit_2(tmp_path):

@@ -39,6 +39,7 @@ from trama_cli.task_defaults import resolve
 
 CHECKPOINTS = "checkpoints"
 STATE_FILE = "state.pt"
+MODEL_FILE = "model.pt"  # `trama export-model`: what greedy evaluation needs, beside config.yaml
 BUFFER_FILE = "buffer.pt"
 
 
@@ -251,11 +252,20 @@ class RunFolder:
             return self.checkpoints_dir / str(int(which))
         raise MissingCheckpoint(f"checkpoint {which!r} not found in {self.path}; available: {available}")
 
+    @property
+    def model_path(self) -> Path:
+        return self.path / MODEL_FILE
+
     def load_state(self, which: str = "latest") -> tuple[Path, dict[str, Any]]:
-        """The checkpoint folder `which` and its state.pt.
+        """The checkpoint folder `which` and its state.pt, or the folder's model file (`which` "model", or
+        "latest" in a folder without checkpoints, such as a run summary in results/).
 
         A corrupt or unreadable latest falls back to the newest readable earlier checkpoint, with a warning
         per skipped one; when none is readable, the latest's error (a UserError) is raised."""
+        if which == "model" or (which == "latest" and not self.checkpoint_steps() and self.model_path.is_file()):
+            if not self.model_path.is_file():
+                raise MissingCheckpoint(f"{self.path} has no {MODEL_FILE}; write one with `trama export-model {self.path}`")
+            return self.model_path, load_checkpoint_file(self.model_path)
         path = self.resolve_checkpoint(which)
         if which != "latest":
             return path, load_checkpoint_file(path / STATE_FILE)

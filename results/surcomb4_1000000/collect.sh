@@ -14,9 +14,13 @@
 #      from a clone: `trama table ood|training-time|prediction-accuracy`, `trama plot learning-curves|
 #      cumulative-return|task-returns|prediction-accuracy|clustering`, and tables/beside_paper.md (ours beside
 #      the paper's numbers, paper_numbers.csv).
-# Usage: bash results/surcomb4_1000000/collect.sh [--dry-run | --tables-only]
+#   3b. writes each finished run's model file (`trama export-model RUN`: the greedy policy, well under 1 MB) and
+#      commits it as runs/surcomb4/<method>/<run>/model.pt beside the summary;
+# Usage: bash results/surcomb4_1000000/collect.sh [--dry-run | --tables-only | --from-models]
 #   --dry-run: print the finished runs and stop; --tables-only: step 4 alone, from the committed summaries (no
-#   RUNS_DIR needed: what a clone can redo; class_input/ is kept as it is, since it needs the checkpoints).
+#   RUNS_DIR needed: what a clone can redo; class_input/ is kept as it is, since it needs the checkpoints);
+#   --from-models: from a clone, re-evaluate every committed summary that holds a model.pt (its eval rows are
+#   rewritten by `trama ood-eval SUMMARY --checkpoint model`, as step 2 and 2b would), then step 4.
 #   RUNS_DIR (default ~/trama-runs/surcomb4_1M), TRAMA (default: trama), EPISODES (50), REPS (50000),
 #   RESULTS_DIR (default: the folder of this script; where runs/, tables/ and figures/ go), PYTHON (default
 #   python3: the interpreter with trama_cli for the class-input script).
@@ -30,11 +34,13 @@ reps=${REPS:-50000}
 tasks="id,ood1..ood5"
 dry=0
 tables_only=0
+from_models=0
 case "${1:-}" in
   "") ;;
   --dry-run) dry=1 ;;
   --tables-only) tables_only=1 ;;
-  *) echo "collect.sh: unknown argument '$1'; usage: bash collect.sh [--dry-run | --tables-only]" >&2; exit 2 ;;
+  --from-models) tables_only=1; from_models=1 ;;
+  *) echo "collect.sh: unknown argument '$1'; usage: bash collect.sh [--dry-run | --tables-only | --from-models]" >&2; exit 2 ;;
 esac
 [ "$tables_only" = 1 ] || [ -d "$runs/sweeps" ] || { echo "collect.sh: no sweeps under $runs (set RUNS_DIR)" >&2; exit 2; }
 
@@ -65,9 +71,23 @@ for run in "${finished[@]}"; do
   rel=${run#"$runs"/}
   dest="$here/runs/$rel"
   mkdir -p "$dest/eval"
-  cp "$run/config.yaml" "$run/run.json" "$run/metrics.csv" "$dest/"
+  $trama export-model "$run"
+  cp "$run/config.yaml" "$run/run.json" "$run/metrics.csv" "$run/model.pt" "$dest/"
   cp "$run"/eval/*.csv "$dest/eval/"
 done
+
+if [ "$from_models" = 1 ]; then  # the committed models, evaluated as steps 2 and 2b evaluate the runs
+  for model in "$here"/runs/surcomb4/*/*/model.pt; do
+    summary="$(dirname "$model")"
+    echo "ood-eval from $model"
+    $trama ood-eval "$summary" --tasks "$tasks" --episodes "$episodes" --checkpoint model \
+      --out "$(mktemp -d)" --reps 2000
+    if [[ $summary == */trama/* ]]; then
+      $trama ood-eval "$summary" --tasks "$tasks" --episodes "$episodes" --checkpoint model --class-input random \
+        --out "$(mktemp -d)" --reps 2000
+    fi
+  done
+fi
 
 # Tables and figures are rebuilt whole in a scratch folder and swapped in at the end, so a failed step leaves
 # the previous ones as they were and no file of an older naming lingers.

@@ -49,6 +49,21 @@ def export(
     typer.echo(f"wrote {out} ({kind}, {len(runs)} runs)")
 
 
+def export_model(
+    run_dir: Path = typer.Argument(..., help="A run folder (its checkpoints/)."),
+    checkpoint: str = typer.Option("latest", "--checkpoint", help="Checkpoint to export: latest, best or a t_env."),
+    out: Path = typer.Option(None, "--out", help="The model file to write (default: RUN_DIR/model.pt, replaced atomically)."),
+) -> None:
+    """Write what greedy evaluation needs (agent; TRAMA's predictor, class representation, VQ-VAE and f_psi;
+    the config) as one small file. `trama evaluate` and `trama ood-eval` read RUN_DIR/model.pt when the folder
+    has no checkpoints (a run summary), or with --checkpoint model; it loads weights-only, like checkpoints."""
+    from trama_cli.learn.experiment import export_model as write_model
+
+    path, t_env, size = write_model(run_dir, checkpoint=checkpoint, out=out)
+    typer.echo(f"wrote {path} (t_env {t_env}, {size / 1024:.0f} KiB)")
+
+
 def register(app: App) -> None:
-    """Add `export`."""
+    """Add `export` and `export-model`."""
     app.command("export")(export)
+    app.command("export-model")(export_model)

@@ -37,7 +37,7 @@ def ood_eval(
     tasks: str | None = typer.Option(None, "--tasks", metavar="<spec>", show_default=False, help="Required. Task SPEC: ranges and lists, e.g. 'id,ood1..ood5' (id = each run's own task)."),
     episodes: int = typer.Option(50, "--episodes", help="Greedy episodes per model and task (paper: 50; 4 models x 50 = 200 per method)."),
     seed: int = typer.Option(0, "--seed", help="Evaluation seed (the same for every model and task)."),
-    checkpoint: str = typer.Option("latest", "--checkpoint", help="Checkpoint of each run: latest, best or a t_env."),
+    checkpoint: str = typer.Option("latest", "--checkpoint", help="Checkpoint of each run: latest, best, a t_env, or model (RUN_DIR/model.pt, what latest reads in a folder without checkpoints)."),
     threshold: float = typer.Option(DEFAULT_OOD_THRESHOLD, "--threshold", help="TRAMA: flag an episode OOD when its predictor confidence is below this."),
     out: Path = typer.Option(DEFAULT_OUT, "--out", help="Folder for the combined rows, tables (CSV, Markdown, LaTeX) and figures."),
     pdf: bool = typer.Option(False, "--pdf", help="Write figures as PDF instead of PNG."),

@@ -258,7 +258,7 @@ def register(app: App) -> None:
     @app.command("evaluate")
     def evaluate_cmd(
         run_dir: Path = typer.Argument(..., help="A run folder made by `trama train`."),
-        checkpoint: str = typer.Option("latest", "--checkpoint", help="latest, best or a t_env step."),
+        checkpoint: str = typer.Option("latest", "--checkpoint", help="latest, best, a t_env step, or model (RUN_DIR/model.pt; latest falls back to it in a folder without checkpoints)."),
         task: str = typer.Option(None, "--task", help="Task to evaluate on (default: the run's task)."),
         episodes: int = typer.Option(32, "--episodes", help="Greedy episodes."),
         seed: int = typer.Option(0, "--seed", help="Evaluation seed."),

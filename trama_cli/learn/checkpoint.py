@@ -9,6 +9,9 @@ from __future__ import annotations
 import dataclasses
 from typing import Any, Protocol, runtime_checkable
 
+import torch
+
+from trama_cli.config import Config, config_to_yaml
 from trama_cli.envs.api import BatchedEnv
 from trama_cli.errors import UserError, warn
 from trama_cli.learn.build import Components, EnvFactory, derive_seed
@@ -18,6 +21,8 @@ from trama_cli.learn.methods import EnvSpec, Method
 from trama_cli.runs import RunFolder, load_checkpoint_file
 
 CHECKPOINT_FORMAT = 1
+MODEL_FORMAT = "trama-model-1"
+"""`format` of a model file (RUN_DIR/model.pt, `trama export-model`)."""
 
 
 @runtime_checkable
@@ -52,8 +57,26 @@ def checkpoint_state(c: Components, counters: Counters, acc: Accumulator) -> dic
     }
 
 
+def model_file_state(agent: torch.nn.Module, method: Method, cfg: Config, spec: EnvSpec, t_env: int) -> dict[str, Any]:
+    """A model file (`trama export-model`): what greedy evaluation needs and nothing else, i.e. the agent,
+    the method's `policy_state_dict` and the config; no optimiser, target network, generator or buffer.
+    Tensors and plain containers only, so it loads through the same weights-only loader as checkpoints."""
+    return {
+        "format": MODEL_FORMAT,
+        "method": cfg.method,
+        "spec": dataclasses.asdict(spec),
+        "t_env": int(t_env),
+        "config": config_to_yaml(cfg),
+        "agent": agent.state_dict(),
+        "method_policy": method.policy_state_dict(),
+    }
+
+
 def check_compatible(state: dict[str, Any], method: str, spec: EnvSpec, where: str) -> None:
-    if state.get("format") != CHECKPOINT_FORMAT or "learner" not in state:
+    if state.get("format") == MODEL_FORMAT:
+        if "agent" not in state:
+            raise UserError(f"{where} is not a trama model file; export it again with `trama export-model`")
+    elif state.get("format") != CHECKPOINT_FORMAT or "learner" not in state:
         raise UserError(f"{where} is not a trama checkpoint of format {CHECKPOINT_FORMAT}; pick another checkpoint")
     if state.get("method") != method:
         raise UserError(f"{where} was saved by method {state.get('method')!r}, the run says {method!r}; the run folder is inconsistent")
@@ -67,7 +90,12 @@ def check_compatible(state: dict[str, Any], method: str, spec: EnvSpec, where: s
 
 
 def load_model_state(c_learner: QLearner, method: Method, state: dict[str, Any], where: str) -> None:
+    """A checkpoint's networks and method state, or a model file's agent and method policy (greedy use only)."""
     try:
+        if state.get("format") == MODEL_FORMAT:
+            c_learner.agent.load_state_dict(state["agent"])
+            method.load_policy_state_dict(state["method_policy"])
+            return
         c_learner.load_state_dict(state["learner"])
         method.load_state_dict(state["method_state"])
     except (KeyError, RuntimeError, ValueError, TypeError) as err:

@@ -21,6 +21,7 @@ if TYPE_CHECKING:
     import pandas as pd
 
     from trama_cli.analysis.runs_index import Run
+    from trama_cli.learn.build import EnvFactory
     from trama_cli.runs import RunFolder
 
 
@@ -140,8 +141,9 @@ def resume_run(
     checkpoint step to load. A run moves to another device with --device; config.yaml then says so.
 
     Without any checkpoint (stopped before its first one) the run starts over: the step is "latest" then."""
-    if checkpoint == "best":
-        raise UserError("--resume continues from latest or a t_env step (best keeps no replay buffer); pass one of those")
+    if checkpoint in ("best", "model"):
+        raise UserError(f"--resume continues from latest or a t_env step ({checkpoint} keeps no replay buffer or "
+                        "optimiser); pass one of those")
     from trama_cli.devices import resolve_devices
     from trama_cli.runs import RunFolder
 
@@ -232,6 +234,37 @@ def rollout(task_name: str, policy: str, episodes: int, seed: int, batch: int, b
             "overall": summary(list(range(len(returns)))), "per_task": per_task}
 
 
+def export_model(run_dir: Path, *, checkpoint: str = "latest", out: Path | None = None,
+                 env_factory: EnvFactory | None = None) -> tuple[Path, int, int]:
+    """`trama export-model`: the checkpoint's greedy policy as a model file (learn/checkpoint.py
+    model_file_state), written atomically to `out` (default RUN_DIR/model.pt); (file, t_env, bytes)."""
+    from trama_cli.learn.checkpoint import model_file_state
+    from trama_cli.learn.evaluate import load_policy
+    from trama_cli.runs import RunFolder, atomic_torch_save
+
+    run = RunFolder.open(run_dir)
+    if checkpoint == "model":
+        raise UserError("--checkpoint model is the file export-model writes; export from latest, best or a t_env")
+    target = Path(out) if out is not None else run.model_path
+    if target.is_dir():
+        raise UserError(f"--out {target} is a folder; pass a file, e.g. {target / 'model.pt'}")
+    _, state = run.load_state(checkpoint)
+    t_env = int(state["counters"]["t_env"])
+    cfg = run.load_config()
+    policy = load_policy(run.path, cfg.task, 1, 0, checkpoint, env_factory, device="cpu")
+    try:
+        from trama_cli.learn.methods import EnvSpec
+
+        model = model_file_state(policy.agent, policy.method, cfg, EnvSpec.from_env_info(policy.env.env_info), t_env)
+    finally:
+        from trama_cli.envs import close_env
+
+        close_env(policy.env)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    atomic_torch_save(model, target)
+    return target, t_env, target.stat().st_size
+
+
 def evaluate(run_dir: Path, *, checkpoint: str = "latest", task: str | None = None, episodes: int = 32, seed: int = 0,
              backend: str | None = None, device: str = "auto", sim_device: str = "cpu",
              class_input: str = "predicted") -> tuple[pd.DataFrame, Path, dict[str, float]]:
@@ -262,8 +295,8 @@ def check_ood_options(episodes: int, threshold: float, reps: int, checkpoint: st
         raise UserError(f"--threshold is a share of agent-steps in [0, 1] (got {threshold})")
     if reps < 100:
         raise UserError(f"--reps must be at least 100 for a usable bootstrap CI (got {reps})")
-    if checkpoint not in ("latest", "best") and not checkpoint.isdigit():
-        raise UserError(f"--checkpoint {checkpoint!r} is not latest, best or a t_env step")
+    if checkpoint not in ("latest", "best", "model") and not checkpoint.isdigit():
+        raise UserError(f"--checkpoint {checkpoint!r} is not latest, best, model or a t_env step")
     check_out_dir(out)
 
 

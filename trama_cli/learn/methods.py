@@ -186,6 +186,14 @@ class Method:
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.generator.set_state(state["generator"])
 
+    def policy_state_dict(self) -> dict[str, Any]:
+        """What greedy evaluation needs of the method beside the agent (`trama export-model`): no optimiser,
+        buffer or generator. Methods that act through the agent alone (VDN, QMIX, QPLEX, EMC, LAGMA) need none."""
+        return {}
+
+    def load_policy_state_dict(self, state: dict[str, Any]) -> None:
+        """Load what `policy_state_dict` wrote."""
+
 
 def make_mixer(kind: str, cfg: Config, spec: EnvSpec) -> Mixer:
     """The mixer `kind` (vdn, qmix or qplex) for `spec`, sized by cfg.mixer."""

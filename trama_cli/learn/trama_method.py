@@ -354,6 +354,22 @@ class TramaMethod(Method):
         )
         return state
 
+    # What a model file keeps: pi_zeta and f_g act; the VQ-VAE and f_psi (with the clusterer's current n_cl)
+    # name each evaluated episode's class (classifier_class, the oracle and the forced-class matrix).
+    POLICY_MODULES = ("predictor", "class_repr", "vqvae")
+
+    def policy_state_dict(self) -> dict[str, Any]:
+        state = {name: getattr(self, name).state_dict() for name in self.POLICY_MODULES}
+        state.update(clusterer=self.clusterer.state_dict(), classifier=self.classifier.state_dict())
+        return state
+
+    def load_policy_state_dict(self, state: dict[str, Any]) -> None:
+        for name in self.POLICY_MODULES:
+            getattr(self, name).load_state_dict(state[name])
+        self.target_class_repr.load_state_dict(state["class_repr"])
+        self.clusterer.load_state_dict(state["clusterer"])
+        self.classifier.load_state_dict(state["classifier"])
+
     def load_state_dict(self, state: dict[str, Any]) -> None:
         super().load_state_dict(state)
         self.predictor.load_state_dict(state["predictor"])
