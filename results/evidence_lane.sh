@@ -1,20 +1,21 @@
 #!/usr/bin/env bash
-# Issue 25's runs, one lane: one run at a time on one torch thread, niced, so a core stays free.
-# Run it from a git worktree frozen at one commit (each run's run.json names it), e.g.
-#   git -C /work/main worktree add --detach ~/trama-exp <commit>
-#   python3 -m venv ~/trama-exp/.venv && ~/trama-exp/.venv/bin/pip install -c ~/trama-exp/constraints.txt -e ~/trama-exp
-#   nohup ~/trama-exp/results/evidence_lane.sh > ~/trama-runs/lane.log 2>&1 &
-# Complete groups first: seeds 0-1 of every arm, then seeds 2-3. Every sweep is resumable: run the script again
-# after any stop and it skips finished runs and resumes the others from their latest checkpoint.
+# Issue 25's runs, one lane: one run at a time on one torch thread, niced, so a core stays free. Training runs
+# from a clone frozen at one commit (each run's run.json names it), whatever main does meanwhile:
+#   git clone -q /work/main ~/trama-exp && git -C ~/trama-exp checkout -q --detach <commit>
+#   python3 -m venv ~/trama-exp/.venv && ~/trama-exp/.venv/bin/pip install -q -c ~/trama-exp/constraints.txt -e ~/trama-exp
+#   nohup results/evidence_lane.sh > ~/trama-runs/lane.log 2>&1 &
+# The grids are read from this script's folder (data, not code). Complete groups first: seeds 0-1 of every arm
+# (constant-class at 1M; TRAMA `released` and QPLEX to 3M, every 200k checkpoint kept so their 1M models are
+# evaluated too), then seeds 2-3. Every sweep is resumable: run the script again after any stop and it skips
+# finished runs and resumes the others from their latest checkpoint.
 #   RUNS_1M (default ~/trama-runs/surcomb4_1M), RUNS_3M (default ~/trama-runs/surcomb4_3M): run folders.
-#   TRAMA (default: the trama beside this script's venv, else `trama`).
+#   TRAMA (default ~/trama-exp/.venv/bin/trama, the frozen clone's).
 set -euo pipefail
 here="$(cd "$(dirname "$0")" && pwd)"
 runs_1m="${RUNS_1M:-$HOME/trama-runs/surcomb4_1M}"
 runs_3m="${RUNS_3M:-$HOME/trama-runs/surcomb4_3M}"
-default_trama="$here/../.venv/bin/trama"
-[ -x "$default_trama" ] || default_trama=trama
-trama=${TRAMA:-$default_trama}
+trama=${TRAMA:-$HOME/trama-exp/.venv/bin/trama}
+[ -x "$trama" ] || { echo "evidence_lane.sh: no trama at $trama (set TRAMA or make the frozen clone)" >&2; exit 2; }
 queue=(
   "$here/surcomb4_1000000/grids/constant_class_seeds01.yaml $runs_1m"
   "$here/surcomb4_3000000/grids/trama_released_seeds01.yaml $runs_3m"
@@ -23,6 +24,11 @@ queue=(
   "$here/surcomb4_3000000/grids/trama_released_seeds23.yaml $runs_3m"
   "$here/surcomb4_3000000/grids/qplex_seeds23.yaml $runs_3m"
 )
+for item in "${queue[@]}"; do
+  read -r grid runs <<<"$item"
+  [ -f "$grid" ] || { echo "evidence_lane.sh: no grid $grid" >&2; exit 2; }
+done
+echo "$(date -u +%FT%TZ) lane: training with $trama ($(git -C "$(dirname "$trama")/../.." rev-parse --short HEAD 2>/dev/null || echo '?'))"
 for item in "${queue[@]}"; do
   read -r grid runs <<<"$item"
   echo "$(date -u +%FT%TZ) lane: $grid -> $runs"

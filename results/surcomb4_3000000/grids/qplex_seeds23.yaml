@@ -1,5 +1,6 @@
 # QPLEX (paper preset) on surcomb4 to 3M env steps (issue 25; trained afresh: the 1M checkpoints were not kept).
 tasks: surcomb4
 methods: [qplex]
+set: [checkpoint.keep_last=16]  # every 200k checkpoint kept: the 1M models are evaluated too
 seeds: 2..3
 t_max: 3000000

@@ -2,5 +2,6 @@
 tasks: surcomb4
 methods: [trama]
 preset: released
+set: [checkpoint.keep_last=16]  # every 200k checkpoint kept: the 1M models are evaluated too
 seeds: 0..1
 t_max: 3000000
