@@ -8,6 +8,12 @@ divides by the process's CPU time instead of wall time (with --threads 1 the two
 machine; on a shared one the wall-clock number drops, the CPU one much less).
 
     .venv/bin/python benchmarks/env_throughput.py [--batches 1,8,64,512,4096] [--threads 1] [--seconds 5] [--device cuda]
+    .venv/bin/python benchmarks/env_throughput.py --wrappers     # + the framework wrappers beside the native env
+
+--wrappers adds, each beside the native env at the same B in the same run (trama_cli/envs/compat/): the
+SMACv2-API class and the PettingZoo env at B = 1 (one episode per instance, as those frameworks use them;
+each step also reads obs, state and avail as PyMARL's runner does), and the TorchRL env at B = 8, 512 and 4096
+(random legal actions from its masked action spec, auto-reset through `step_and_maybe_reset`).
 
 With --threads 2 on cores that other processes also use, every parallelised op waits for the
 second thread to be scheduled, and throughput collapses (measured: B=512 from ~36k to ~2k env-steps/s
@@ -59,6 +65,64 @@ def measure(batch: int, threads: int, seconds: float, task: str, device: str) ->
             "peak_rss_mib": peak_kib / 1024}
 
 
+WRAPPER_BATCHES = {"smacv2": (1,), "pettingzoo": (1,), "torchrl": (8, 512, 4096)}
+
+
+def measure_wrapper(kind: str, batch: int, threads: int, seconds: float, task: str) -> dict[str, float]:
+    import numpy as np
+    import torch
+
+    torch.set_num_threads(threads)
+    rng = np.random.default_rng(1)
+    if kind == "smacv2":
+        from trama_cli.envs.compat.smacv2 import StarCraft2Env
+
+        env = StarCraft2Env(task, seed=0)
+        env.reset()
+
+        def one_step() -> None:
+            env.get_obs(), env.get_state()
+            avail = env.get_avail_actions()
+            _, terminated, _ = env.step([int(rng.choice(np.flatnonzero(a))) for a in avail])
+            if terminated:
+                env.reset()
+    elif kind == "pettingzoo":
+        from trama_cli.envs.compat.pettingzoo import parallel_env
+
+        env = parallel_env(task, seed=0)
+        state = {"obs": env.reset()[0]}
+
+        def one_step() -> None:
+            acts = {a: int(rng.choice(np.flatnonzero(o["action_mask"]))) for a, o in state["obs"].items()}
+            state["obs"] = env.step(acts)[0]
+            env.state()
+            if not env.agents:
+                state["obs"] = env.reset()[0]
+    else:
+        from trama_cli.envs.compat.torchrl import SimEnv
+
+        env = SimEnv(task, batch_size=batch, seed=0)
+        state = {"td": env.reset()}
+
+        def one_step() -> None:
+            td = env.rand_action(state["td"])
+            _, state["td"] = env.step_and_maybe_reset(td)
+
+    with torch.inference_mode():
+        for _ in range(5):
+            one_step()
+        steps, start = 0, time.perf_counter()
+        while time.perf_counter() - start < seconds or steps < 10:
+            one_step()
+            steps += 1
+        elapsed = time.perf_counter() - start
+    return {"env_steps_per_s": steps * batch / elapsed, "ms_per_batched_step": 1000 * elapsed / steps}
+
+
+def child_json(cmd: list[str]) -> dict[str, float]:
+    return json.loads(subprocess.run(cmd, check=True, capture_output=True, text=True).stdout.strip().splitlines()[-1])
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--batches", default="1,8,64,512,4096")
@@ -67,8 +131,13 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=5.0)
     parser.add_argument("--task", default="surcomb4")
     parser.add_argument("--device", default="cpu")
+    parser.add_argument("--wrappers", action="store_true", help="also the framework wrappers (see above)")
     parser.add_argument("--child", type=int, default=None, help=argparse.SUPPRESS)
+    parser.add_argument("--child-wrapper", default=None, help=argparse.SUPPRESS)
     args = parser.parse_args()
+    if args.child is not None and args.child_wrapper is not None:
+        print(json.dumps(measure_wrapper(args.child_wrapper, args.child, args.threads, args.seconds, args.task)))
+        return
     if args.child is not None:
         print(json.dumps(measure(args.child, args.threads, args.seconds, args.task, args.device)))
         return
@@ -91,6 +160,17 @@ def main() -> None:
         # CPU time of the process: on a shared machine this shows how much of the wall time was ours.
         print(f"env_throughput,{case},env_steps_per_cpu_s,{out['env_steps_per_cpu_s']:.0f},1/s")
         print(f"env_throughput,{case},peak_rss,{out['peak_rss_mib']:.0f},MiB", flush=True)
+    if not args.wrappers:
+        return
+    base = [sys.executable, __file__, "--threads", str(args.threads), "--seconds", str(args.seconds), "--task", args.task]
+    for kind, batches in WRAPPER_BATCHES.items():
+        for b in batches:
+            native = child_json([*base, "--child", str(b), "--device", "cpu"])
+            wrapped = child_json([*base, "--child", str(b), "--child-wrapper", kind])
+            ratio = wrapped["env_steps_per_s"] / native["env_steps_per_s"]
+            print(f"env_throughput,native B={b},env_steps_per_s,{native['env_steps_per_s']:.0f},1/s")
+            print(f"env_throughput,{kind} B={b},env_steps_per_s,{wrapped['env_steps_per_s']:.0f},1/s")
+            print(f"env_throughput,{kind} B={b},ratio_to_native,{ratio:.2f},x", flush=True)
 
 
 if __name__ == "__main__":

@@ -20,6 +20,17 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 
 
+# Modules that exist only for an extra: loaded on demand (never imported at module level by the package), they
+# may import that extra's packages at their top. Their own first line checks for it (envs/compat/require).
+OPTIONAL_MODULES = {
+    "trama_cli/envs/compat/pettingzoo.py": "pettingzoo",
+    "trama_cli/envs/compat/torchrl.py": "torchrl",
+    "trama_cli/envs/compat/benchmarl.py": "benchmarl",
+}
+# What an extra's packages bring along that the module imports by name (gymnasium comes with pettingzoo).
+EXTRA_COMPANIONS = {"pettingzoo": {"gymnasium"}}
+
+
 def local_modules() -> set[str]:
     """Our own modules: the package and every script or helper module of the repository (tests import
     tests/ helpers and benchmarks/ scripts by name)."""
@@ -80,7 +91,11 @@ def undeclared(tree: Path, pyproject: Path, *, top_level_extras: tuple[str, ...]
             if module in sys.stdlib_module_names or module in own or module == "__future__":
                 continue
             dists = installed.get(module, {normalise(module)})
-            if top:
+            extra = OPTIONAL_MODULES.get(path.relative_to(tree.parent).as_posix())
+            if top and extra is not None:
+                allowed = base | extras.get(extra, set()) | EXTRA_COMPANIONS.get(extra, set())
+                where = f"a base or [{extra}] dependency"
+            elif top:
                 allowed, where = top_allowed, f"a {top_where} dependency (imported at module level)"
             else:
                 allowed, where = base | every_extra, "a base dependency or in an extra"
@@ -91,6 +106,20 @@ def undeclared(tree: Path, pyproject: Path, *, top_level_extras: tuple[str, ...]
 
 def test_every_package_import_is_declared() -> None:
     assert undeclared(ROOT / "trama_cli", ROOT / "pyproject.toml") == []
+
+
+def test_optional_modules_are_declared_extras_and_only_imported_lazily() -> None:
+    _, extras = declared(ROOT / "pyproject.toml")
+    assert set(OPTIONAL_MODULES.values()) <= set(extras)
+    dotted = {m.removesuffix(".py").replace("/", ".") for m in OPTIONAL_MODULES}
+    for path in sorted((ROOT / "trama_cli").rglob("*.py")):
+        if path.relative_to(ROOT).as_posix() in OPTIONAL_MODULES:
+            continue  # one optional module may build on another (BenchMARL's task on the TorchRL env)
+        tree = ast.parse(path.read_text())
+        for node in tree.body:  # module level only: a function may import them when called
+            names = [a.name for a in node.names] if isinstance(node, ast.Import) else (
+                [node.module] if isinstance(node, ast.ImportFrom) and node.module else [])
+            assert not set(names) & dotted, f"{path}: imports an optional module at module level"
 
 
 def test_every_test_import_is_a_base_or_dev_dependency() -> None:
