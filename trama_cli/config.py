@@ -75,6 +75,10 @@ class LearnerConfig:
     target_update_interval_episodes: int = 200
     """Hard copy of online into target networks every this many collected episodes."""
 
+    updates_per_episode: int = 1
+    """Learner updates per collected episode, each on a fresh batch (the paper's ratio is 1; EMC's released code
+    makes 2, its `num_circle`, which `--preset released` sets for EMC)."""
+
     double_q: bool = True
     """Pick the bootstrap action with the online network, value it with the target network."""
 
@@ -235,6 +239,7 @@ def validate(cfg: Config) -> None:
         "agent.hidden_dim": cfg.agent.hidden_dim,
         "learner.batch_size_episodes": cfg.learner.batch_size_episodes,
         "learner.target_update_interval_episodes": cfg.learner.target_update_interval_episodes,
+        "learner.updates_per_episode": cfg.learner.updates_per_episode,
         "buffer.capacity_episodes": cfg.buffer.capacity_episodes,
         "test.interval_steps": cfg.test.interval_steps,
         "test.episodes": cfg.test.episodes,

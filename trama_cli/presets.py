@@ -14,7 +14,7 @@ has no effect (QMIX has no attention). VDN and QMIX runs are the same under both
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from trama_cli.errors import UserError
 
@@ -23,6 +23,8 @@ from trama_cli.errors import UserError
 class Preset:
     summary: str  # one line for --help and the README
     values: dict[str, object]  # config path -> value
+    per_method: dict[str, dict[str, object]] = field(default_factory=dict)
+    """method -> config path -> value, for that method only (e.g. EMC's own learner schedule)."""
 
 
 PAPER = "paper"
@@ -49,6 +51,15 @@ PRESETS: dict[str, Preset] = {
             # experiment's released runs predate the option and must pool with later ones) and batch_envs
             # (the code's is 1; 8 is 8x fewer simulator calls for the same updates per episode).
         },
+        per_method={
+            # kikojay/EMC, EMC_sc2.yaml: num_circle 2 update rounds per episode, and the episode counter advances
+            # by 2 per real episode, so target_update_interval 200 copies the targets every 100 real episodes; the
+            # predictor learns 10 x a soft (tau 0.005) copy of the extrinsic Q; the QPLEX mixer's regulariser
+            "emc": {"learner.updates_per_episode": 2, "learner.target_update_interval_episodes": 100,
+                    "emc.curiosity_target": "soft_target_x10", "mixer.attention_reg_coef": 0.001},
+            # aailabkaist/LAGMA: each code's VQ gradient divided by how many states chose it
+            "lagma": {"lagma.codebook_vq_grad": "code"},
+        },
     ),
 }
 
@@ -73,7 +84,10 @@ def check_preset(name: str) -> str:
 
 def preset_values(name: str, method: str) -> dict[str, object]:
     """The config values preset `name` sets for `method` (path -> value), in PRESETS order."""
-    return {p: v for p, v in PRESETS[check_preset(name)].values.items() if _applies(p, method)}
+    preset = PRESETS[check_preset(name)]
+    values = {p: v for p, v in preset.values.items() if _applies(p, method)}
+    values.update(preset.per_method.get(method, {}))
+    return values
 
 
 def preset_help() -> str:

@@ -106,7 +106,14 @@ class LagmaConfig:
     """"code": per-element MSE reconstruction, every term a mean over episodes and timesteps (the released code,
     the paper's expectation over states); "paper": TRAMA's sums over timesteps divided by the episodes."""
 
+    codebook_vq_grad: str = "paper"
+    """How the codebook's VQ-term gradient is scaled: "paper" = the plain sum over the batch's states (the
+    objective as written); "code" = each code's gradient divided by how many states chose it (the released
+    code, the same option as trama.codebook_vq_grad). `--preset released` sets "code"."""
+
     def __post_init__(self) -> None:
+        if self.codebook_vq_grad not in ("code", "paper"):
+            raise UserError(f"lagma.codebook_vq_grad must be code or paper (got {self.codebook_vq_grad!r})")
         if self.vqvae_loss_reduction not in ("code", "paper"):
             raise UserError(f"lagma.vqvae_loss_reduction must be code or paper (got {self.vqvae_loss_reduction!r})")
         for name in ("n_codes", "latent_dim", "vqvae_update_interval_episodes", "value_update_interval_episodes",

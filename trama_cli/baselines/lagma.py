@@ -130,6 +130,7 @@ class LAGMA(QMIX):
         self._last_vq_losses = vqvae_step(
             self.vqvae, self.vq_optimiser, batch.state, state_mask(batch), weights, vq_coef=g.vq_coef,
             commit_coef=g.commit_coef, coverage_coef=g.coverage_coef, reduction=g.vqvae_loss_reduction,
+            codebook_grad=g.codebook_vq_grad,
         )
 
     # --- checkpoints ---------------------------------------------------------------------------------------

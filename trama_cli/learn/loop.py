@@ -10,7 +10,7 @@ checkpoint). "episode" counts collected episodes; it steps by one before each of
   until one is accepted (`ever_clustered`), then every trama.cluster_interval_episodes episodes or every
   trama.cluster_interval_t_env steps, whichever first (`last_cluster_episode`, `last_cluster_t_env`; both
   reset even by a rejected clustering) -> `Method.cluster`.
-- learner update: one per collected episode once the buffer holds learner.batch_size_episodes:
+- learner update: learner.updates_per_episode (1, the paper's ratio) per collected episode once the buffer holds learner.batch_size_episodes:
   `Method.before_update` -> `QLearner.update` -> VQ-VAE step when due -> `Method.after_update` -> targets.
 - VQ-VAE step (methods with "vqvae" in `Method.scheduled`, TRAMA): every trama.vqvae_update_interval_episodes
   episodes (`last_vq_step_episode`), and at every update while t_env <= trama.vqvae_every_update_until_t_env
@@ -237,16 +237,17 @@ def train(
             if stored_rows:  # e.g. cluster/... after a clustering round, logged as they happen
                 log(stored_rows)
 
-            # One learner update per collected episode keeps the paper's update ratio at any B.
+            # learner.updates_per_episode (the paper's 1) updates per collected episode keep the ratio at any B.
             for _ in range(b):
                 counters.episode += 1
                 if len(c.buffer) < cfg.learner.batch_size_episodes:
                     continue
-                batch = c.buffer.sample(cfg.learner.batch_size_episodes, c.sample_gen).to(c.device)
-                values = update_once(c, counters, batch, counters.t_env, counters.episode)
-                for k, v in values.items():
-                    acc.learner[k] = acc.learner.get(k, 0.0) + v
-                acc.updates += 1
+                for _ in range(cfg.learner.updates_per_episode):  # each round sees the same counters
+                    batch = c.buffer.sample(cfg.learner.batch_size_episodes, c.sample_gen).to(c.device)
+                    values = update_once(c, counters, batch, counters.t_env, counters.episode)
+                    for k, v in values.items():
+                        acc.learner[k] = acc.learner.get(k, 0.0) + v
+                    acc.updates += 1
 
             if counters.t_env - counters.last_log_t >= cfg.log.interval_steps:
                 log(_train_rows(acc, epsilon, counters.t_env, wall()))
