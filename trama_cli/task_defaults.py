@@ -1,6 +1,7 @@
 """Per-task defaults: config fields whose null means "the task's value" get it from the task registry.
 
-The values live once, in the registry (`trama_cli.tasks.Task`: `epsilon_anneal_steps`, TRAMA's `n_cl`);
+The values live once, in the registry (`trama_cli.tasks.Task`: `epsilon_anneal_steps`, TRAMA's `n_cl`; LAGMA's
+sparse or dense config set follows the task's reward, baselines/config.py REWARD_CONFIGS);
 `resolve` is the one place that copies them into a config. `trama train` resolves before anything is
 written, `learn.loop.train` resolves whatever it is given (so `train(Config(...), ...)` needs no CLI) and
 writes the result into config.yaml, and `RunFolder.load_config` resolves on load (run folders written
@@ -23,6 +24,14 @@ def resolve(cfg: Config, task: Task | None = None) -> Config:
     outside the registry (the tests' cue-match env). TRAMA's n_cl is filled only for method trama."""
     needs_eps = cfg.explore.epsilon_anneal_steps is None
     needs_n_cl = cfg.method == "trama" and cfg.trama.n_cl is None
+    if cfg.method == "lagma":  # the release's sparse or dense config set, by the task's reward
+        known = task
+        if known is None and cfg.lagma.reward_config == "auto":
+            try:
+                known = get_task(cfg.task)
+            except UserError:
+                known = None  # resolved() names the fix when a field is still null
+        cfg = replace(cfg, lagma=cfg.lagma.resolved(None if known is None else known.reward_only_positive))
     if not (needs_eps or needs_n_cl):
         return cfg
     task = task if task is not None else _registry_task(cfg, needs_n_cl)

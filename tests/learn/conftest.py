@@ -18,6 +18,7 @@ TINY = [
     "log.interval_steps=250",
     "checkpoint.interval_steps=600",
     "checkpoint.keep_last=2",
+    "lagma.reward_config=sparse",  # the cue-match env is no registry task
 ]
 
 

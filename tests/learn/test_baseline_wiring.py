@@ -116,7 +116,7 @@ def test_lagma_vqvae_steps_cover_j_t_with_the_configured_coefficient(make_config
     t1 = batch.state.shape[1]
     for t in range(t1):  # LAGMA's J(t): an equal share of the codebook per timestep, not TRAMA's J(t, k)
         assert torch.nonzero(weights[0, t]).flatten().tolist() == sorted(j_t(t, n_codes=64, T=t1))
-    assert kw["coverage_coef"] == 0.7 and kw["vq_coef"] == c.cfg.lagma.vq_coef
+    assert kw["coverage_coef"] == 0.7 and kw["vq_coef"] == c.method.lc.vq_coef == 2.0  # the sparse set's
 
 
 def test_lagma_steps_its_vqvae_at_every_update_in_the_warm_up_then_every_n_episodes(make_config, make_cue_factory,

@@ -85,3 +85,24 @@ def test_lagma_steps_its_vqvae_with_the_configured_codebook_gradient(make_config
         loss.total.backward()
         grads[grad] = net.codebook.grad.clone()
     assert not torch.allclose(grads["paper"], grads["code"])
+
+
+def test_lagma_takes_the_releases_dense_config_on_dense_tasks_and_the_sparse_one_elsewhere():
+    from trama_cli.baselines.config import REWARD_CONFIGS
+
+    dense = resolve_new_config("p5_vs_5", "lagma", 0, 1000, 8, []).lagma
+    sparse = resolve_new_config("surcomb4", "lagma", 0, 1000, 8, []).lagma
+    for field_name, value in REWARD_CONFIGS["dense"].items():
+        assert getattr(dense, field_name) == value
+    assert (dense.n_codes, dense.vq_coef, dense.commit_coef, dense.coverage_coef) == (64, 1.0, 0.5, 0.5)
+    assert (dense.vqvae_update_interval_episodes, dense.value_update_interval_episodes) == (10, 40)
+    assert (sparse.n_codes, sparse.vq_coef, sparse.vqvae_update_interval_episodes) == (256, 2.0, 40)
+    # A field given by --set stays as given; reward_config picks the set whatever the task.
+    mixed = resolve_new_config("p5_vs_5", "lagma", 0, 1000, 8, ["lagma.n_codes=128", "lagma.reward_config=sparse"]).lagma
+    assert mixed.n_codes == 128 and mixed.vq_coef == 2.0
+    from trama_cli.config import Config
+    from trama_cli.errors import UserError
+    from trama_cli.task_defaults import resolve
+
+    with pytest.raises(UserError, match="lagma.reward_config=auto needs a task of the registry"):
+        resolve(Config(task="cue_match", method="lagma", explore=Config().explore.__class__(epsilon_anneal_steps=10)))

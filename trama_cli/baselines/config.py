@@ -10,7 +10,7 @@ default and the code a named value (README "Faithful to the paper ...").
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from trama_cli.errors import UserError
 
@@ -57,12 +57,27 @@ class EmcConfig:
             raise UserError(f"emc.soft_update_tau must be in (0, 1] (got {self.soft_update_tau})")
 
 
+# The release's two SMAC LAGMA configs (aailabkaist/LAGMA config/algs/): lagma_sc2_sparse_3m.yaml, the one its main.py
+# takes for any sparse map but 8m/2s3z/2m_vs_1z, and lagma_sc2.yaml, the one for any dense map but 6h_vs_8z.
+REWARD_CONFIGS: dict[str, dict[str, float | int]] = {
+    "sparse": {"n_codes": 256, "vq_coef": 2.0, "commit_coef": 1.0, "coverage_coef": 1.0,
+               "vqvae_update_interval_episodes": 40, "value_update_interval_episodes": 10},
+    "dense": {"n_codes": 64, "vq_coef": 1.0, "commit_coef": 0.5, "coverage_coef": 0.5,
+              "vqvae_update_interval_episodes": 10, "value_update_interval_episodes": 40},
+}
+
+
 @dataclass(frozen=True)
 class LagmaConfig:
     """LAGMA (Na and Moon, ICML 2024) on QMIX: VQ-VAE latent space, goal-reaching sequences, latent-goal reward."""
 
-    n_codes: int = 256
-    """Codebook size (sparse SMAC configs; the dense lagma_sc2.yaml uses 64)."""
+    reward_config: str = "auto"
+    """Which of the release's SMAC configs the null fields below take: "sparse" (lagma_sc2_sparse_3m.yaml),
+    "dense" (lagma_sc2.yaml), or "auto": the task's (dense where the task's reward is SMAC's dense,
+    reward_only_positive; the paper's multi-tasks reward kills only, so sparse), as the release's main.py picks."""
+
+    n_codes: int | None = None
+    """Codebook size; null = 256 (sparse) / 64 (dense)."""
 
     latent_dim: int = 8
     """Latent / codebook vector dimension."""
@@ -73,24 +88,24 @@ class LagmaConfig:
     vqvae_lr: float = 5e-4
     """Adam learning rate of the VQ-VAE."""
 
-    vq_coef: float = 2.0
-    """Weight of ||sg[x] - x_q||^2 (sparse configs; dense: 1.0)."""
+    vq_coef: float | None = None
+    """Weight of ||sg[x] - x_q||^2; null = 2.0 (sparse) / 1.0 (dense)."""
 
-    commit_coef: float = 1.0
-    """Weight of ||x - sg[x_q]||^2 (sparse configs; dense: 0.5)."""
+    commit_coef: float | None = None
+    """Weight of ||x - sg[x_q]||^2; null = 1.0 (sparse) / 0.5 (dense)."""
 
-    coverage_coef: float = 1.0
-    """Weight of the coverage loss over J(t), LAGMA's timestep-dependent index set (sparse configs; dense: 0.5)."""
+    coverage_coef: float | None = None
+    """Weight of the coverage loss over J(t), LAGMA's timestep-dependent index set; null = 1.0 (sparse) / 0.5 (dense)."""
 
-    vqvae_update_interval_episodes: int = 40
-    """Episodes between VQ-VAE steps (sparse configs; dense: 10)."""
+    vqvae_update_interval_episodes: int | None = None
+    """Episodes between VQ-VAE steps; null = 40 (sparse) / 10 (dense)."""
 
     warmup_t_env: int = 50_000
     """Until this t_env the VQ-VAE steps at every update; from it on the code values, the sequence memory and the
     intrinsic reward start (released code's buffer_update_time)."""
 
-    value_update_interval_episodes: int = 10
-    """Episodes between updates of the per-code return buffers behind C_q (sparse configs; dense: 40)."""
+    value_update_interval_episodes: int | None = None
+    """Episodes between updates of the per-code return buffers behind C_q; null = 10 (sparse) / 40 (dense)."""
 
     value_buffer_size: int = 100
     """Returns kept per code (FIFO); C_q(z) is their mean."""
@@ -111,14 +126,29 @@ class LagmaConfig:
     objective as written); "code" = each code's gradient divided by how many states chose it (the released
     code, the same option as trama.codebook_vq_grad). `--preset released` sets "code"."""
 
+    def resolved(self, dense: bool | None) -> LagmaConfig:
+        """A copy with every null field from the release's config set: `reward_config`'s, or under "auto" the
+        one `dense` names (None: unknown, an error if anything is still null)."""
+        kind = self.reward_config if self.reward_config != "auto" else (None if dense is None else
+                                                                        ("dense" if dense else "sparse"))
+        missing = {k: v for k, v in REWARD_CONFIGS["sparse"].items() if getattr(self, k) is None}
+        if not missing:
+            return self
+        if kind is None:
+            raise UserError("lagma.reward_config=auto needs a task of the registry; set lagma.reward_config=dense or "
+                            "sparse")
+        return replace(self, **{k: REWARD_CONFIGS[kind][k] for k in missing})
+
     def __post_init__(self) -> None:
+        if self.reward_config not in ("auto", "dense", "sparse"):
+            raise UserError(f"lagma.reward_config must be auto, dense or sparse (got {self.reward_config!r})")
         if self.codebook_vq_grad not in ("code", "paper"):
             raise UserError(f"lagma.codebook_vq_grad must be code or paper (got {self.codebook_vq_grad!r})")
         if self.vqvae_loss_reduction not in ("code", "paper"):
             raise UserError(f"lagma.vqvae_loss_reduction must be code or paper (got {self.vqvae_loss_reduction!r})")
         for name in ("n_codes", "latent_dim", "vqvae_update_interval_episodes", "value_update_interval_episodes",
                      "value_buffer_size", "top_k_sequences", "sequence_every_steps"):
-            if getattr(self, name) < 1:
+            if getattr(self, name) is not None and getattr(self, name) < 1:
                 raise UserError(f"lagma.{name} must be >= 1 (got {getattr(self, name)})")
-        if self.n_codes > 32767:
+        if self.n_codes is not None and self.n_codes > 32767:
             raise UserError(f"lagma.n_codes ({self.n_codes}) must be <= 32767 (codes are stored as int16)")

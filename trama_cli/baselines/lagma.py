@@ -76,7 +76,7 @@ class LAGMA(QMIX):
 
     def __init__(self, cfg: Config, spec: EnvSpec, generator: torch.Generator) -> None:
         super().__init__(cfg, spec, generator)
-        g = cfg.lagma
+        g = cfg.lagma.resolved(None)  # task_defaults.resolve filled "auto"; an explicit dense/sparse fills here
         self.lc = g
         self.vqvae = StateVQVAE(spec.state_dim, latent_dim=g.latent_dim, n_codes=g.n_codes, hidden_dim=g.vqvae_hidden_dim)
         self.vq_optimiser = torch.optim.Adam(self.vqvae.parameters(), lr=g.vqvae_lr)
