@@ -268,7 +268,11 @@ def register(app: App) -> None:
         class_input: str = typer.Option("predicted", "--class-input", help="TRAMA: predicted (the method), random, matched-random, oracle or fixed-<k> (see `trama ood-eval --help`; rows to eval/class-<mode>_*.csv)."),
     ) -> None:
         """Greedy episodes of a saved policy; per-episode rows under RUN_DIR/eval/, mean ± std printed."""
-        parse_class_input(class_input)  # one line naming the valid modes
+        try:
+            parse_class_input(class_input)
+        except UserError:
+            raise UserError(f"--class-input: unknown mode {class_input!r}; valid: predicted, random, matched-random, "
+                            "oracle, fixed-<k> (k a class of the run)") from None
         frame, out, s = evaluate(run_dir, checkpoint=checkpoint, task=task, episodes=episodes, seed=seed,
                                  backend=None if backend is None else backend.value, device=device,
                                  sim_device=sim_device, class_input=class_input)
