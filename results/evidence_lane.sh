@@ -4,9 +4,9 @@
 #   git clone -q /work/main ~/trama-exp && git -C ~/trama-exp checkout -q --detach <commit>
 #   python3 -m venv ~/trama-exp/.venv && ~/trama-exp/.venv/bin/pip install -q -c ~/trama-exp/constraints.txt -e ~/trama-exp
 #   nohup results/evidence_lane.sh > ~/trama-runs/lane.log 2>&1 &
-# The grids are read from this script's folder (data, not code). Complete groups first: seeds 0-1 of every arm
-# (constant-class at 1M; TRAMA `released` and QPLEX to 3M, every 200k checkpoint kept so their 1M models are
-# evaluated too), then seeds 2-3. Every sweep is resumable: run the script again after any stop and it skips
+# The grids are read from this script's folder (data, not code). The decisive comparison first: TRAMA `released`
+# to 1M and the constant-class arm at 1M, seeds 0-1 then 2-3; then TRAMA `released` (the same run folders,
+# extended) and QPLEX to 3M, seeds 0-1 then 2-3. Every 200k checkpoint is kept, so the 1M models stay evaluable. Every sweep is resumable: run the script again after any stop and it skips
 # finished runs and resumes the others from their latest checkpoint.
 #   RUNS_1M (default ~/trama-runs/surcomb4_1M), RUNS_3M (default ~/trama-runs/surcomb4_3M): run folders.
 #   TRAMA (default ~/trama-exp/.venv/bin/trama, the frozen clone's).
@@ -17,10 +17,12 @@ runs_3m="${RUNS_3M:-$HOME/trama-runs/surcomb4_3M}"
 trama=${TRAMA:-$HOME/trama-exp/.venv/bin/trama}
 [ -x "$trama" ] || { echo "evidence_lane.sh: no trama at $trama (set TRAMA or make the frozen clone)" >&2; exit 2; }
 queue=(
+  "$here/surcomb4_3000000/grids/trama_released_seeds01_1M.yaml $runs_3m"
   "$here/surcomb4_1000000/grids/constant_class_seeds01.yaml $runs_1m"
+  "$here/surcomb4_3000000/grids/trama_released_seeds23_1M.yaml $runs_3m"
+  "$here/surcomb4_1000000/grids/constant_class_seeds23.yaml $runs_1m"
   "$here/surcomb4_3000000/grids/trama_released_seeds01.yaml $runs_3m"
   "$here/surcomb4_3000000/grids/qplex_seeds01.yaml $runs_3m"
-  "$here/surcomb4_1000000/grids/constant_class_seeds23.yaml $runs_1m"
   "$here/surcomb4_3000000/grids/trama_released_seeds23.yaml $runs_3m"
   "$here/surcomb4_3000000/grids/qplex_seeds23.yaml $runs_3m"
 )
