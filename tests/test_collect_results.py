@@ -149,3 +149,15 @@ def test_beside_paper_sets_each_trama_label_beside_the_papers_accuracy(tmp_path)
                    "best": False} for label in ("qmix", "trama-released")]).to_csv(tmp_path / "tables" / "ood_return.csv",
                                                                                   index=False)
     assert "| t_episode | trama-released t_env=1M (ours) | TRAMA (paper) |" in beside_paper.main(tmp_path).read_text()
+
+
+EVIDENCE = REPO / "results" / "surcomb4_3000000" / "collect.sh"
+
+
+def test_the_evidence_collect_script_needs_a_budget_and_finds_runs_by_checkpoint(collected, tmp_path):
+    runs, _, _ = collected
+    base = {**os.environ, "RUNS_1M": str(runs), "RUNS_3M": str(tmp_path / "none"), "TRAMA": f"{sys.executable} -m trama_cli.cli.app"}
+    res = subprocess.run(["bash", str(EVIDENCE)], capture_output=True, text=True, env=base)
+    assert res.returncode == 2 and "say the budget, 1M or 3M" in res.stderr
+    res = subprocess.run(["bash", str(EVIDENCE), "1M", "--dry-run"], capture_output=True, text=True, env=base)
+    assert res.returncode == 0 and "0 runs at 1M" in res.stdout  # the tiny runs stop at 300 steps

@@ -1,0 +1,74 @@
+#!/usr/bin/env bash
+# Issue 25's results at one budget from whatever runs have reached it. Safe to rerun at any time, also while
+# ../evidence_lane.sh trains. For every run folder under RUNS_1M and RUNS_3M (surcomb4/<method>/<run>/) whose
+# checkpoints reach BUDGET:
+#   1. the first checkpoint at or past BUDGET becomes a model file (`trama export-model RUN --checkpoint STEP`);
+#   2. its summary goes to runs_<budget>/surcomb4/<method>/<run>/ next to this file: config.yaml, run.json,
+#      metrics.csv cut at that step, model.pt;
+#   3. the summary is evaluated from its model (`trama ood-eval SUMMARY --checkpoint model`, 50 episodes per task,
+#      eval seed 0): TRAMA runs with every class input (predicted, random, matched-random, oracle and the forced
+#      classes), the constant-class ablation and QPLEX with the predicted one (their class input is inert or
+#      absent); a summary that has its rows already is not evaluated again;
+#   4. tables_<budget>/ is rebuilt from the summaries alone: `trama table ood` (the forced-class matrix
+#      included) and `trama table prediction-accuracy`.
+# Usage: bash results/surcomb4_3000000/collect.sh 1M|3M [--dry-run]
+#   RUNS_1M (default ~/trama-runs/surcomb4_1M), RUNS_3M (default ~/trama-runs/surcomb4_3M), TRAMA (default trama),
+#   EPISODES (50), REPS (50000).
+set -euo pipefail
+shopt -s nullglob
+here="$(cd "$(dirname "$0")" && pwd)"
+trama=${TRAMA:-trama}
+episodes=${EPISODES:-50}
+reps=${REPS:-50000}
+tasks="id,ood1..ood5"
+case "${1:-}" in
+  1M) budget=1000000 ;;
+  3M) budget=3000000 ;;
+  *) echo "collect.sh: say the budget, 1M or 3M; usage: bash collect.sh 1M|3M [--dry-run]" >&2; exit 2 ;;
+esac
+label=$1
+dry=0
+case "${2:-}" in
+  "") ;;
+  --dry-run) dry=1 ;;
+  *) echo "collect.sh: unknown argument '$2'; usage: bash collect.sh 1M|3M [--dry-run]" >&2; exit 2 ;;
+esac
+dest_root="$here/runs_$label/surcomb4"
+found=0
+for run in "${RUNS_1M:-$HOME/trama-runs/surcomb4_1M}"/surcomb4/*/*/ "${RUNS_3M:-$HOME/trama-runs/surcomb4_3M}"/surcomb4/*/*/; do
+  run=${run%/}
+  step=""
+  for s in $(ls "$run/checkpoints" 2>/dev/null | grep -E '^[0-9]+$' | sort -n); do
+    if [ "$s" -ge "$budget" ]; then step=$s; break; fi
+  done
+  [ -n "$step" ] || continue
+  found=$((found + 1))
+  method=$(basename "$(dirname "$run")")
+  name=$(basename "$run")
+  dest="$dest_root/$method/$name"
+  echo "$name: checkpoint $step -> $dest"
+  [ "$dry" = 1 ] && continue
+  mkdir -p "$dest/eval"
+  if [ ! -f "$dest/model.pt" ]; then
+    $trama export-model "$run" --checkpoint "$step" --out "$dest/model.pt"
+    cp "$run/config.yaml" "$run/run.json" "$dest/"
+    awk -F, -v s="$step" 'NR == 1 || $1 <= s' "$run/metrics.csv" > "$dest/metrics.csv"
+  fi
+  modes=predicted
+  [[ $method == trama && $name != *constant-class* ]] && modes=predicted,random,matched-random,oracle,fixed
+  rows=("$dest"/eval/ood_*.csv)
+  if [ ${#rows[@]} -lt 6 ]; then
+    $trama ood-eval "$dest" --tasks "$tasks" --episodes "$episodes" --checkpoint model --class-input "$modes" \
+      --out "$(mktemp -d)" --reps 2000
+  fi
+done
+echo "$found runs at $label"
+[ "$dry" = 1 ] || [ "$found" = 0 ] && exit 0
+new="$here/.collect_$label.new"
+rm -rf -- "$new"
+mkdir -p "$new"
+$trama table ood "$dest_root" --tasks "$tasks" --reps "$reps" --eval-glob '*ood_*.csv' --out "$new"
+$trama table prediction-accuracy "$dest_root" --t-env "$label" --out "$new" || true  # TRAMA runs only
+rm -rf -- "$here/tables_$label"
+mv "$new" "$here/tables_$label"
+echo "wrote $here/tables_$label from the summaries in $dest_root"
