@@ -30,7 +30,7 @@ from trama_cli.learn.build import derive_seed
 from trama_cli.learn.evaluate import load_policy
 from trama_cli.learn.learner import batch_agent_inputs
 from trama_cli.learn.runner import run_episodes
-from trama_cli.learn.trama_method import CLASS_FIELD, TramaMethod
+from trama_cli.methods.trama import CLASS_FIELD, TramaMethod
 from trama_cli.nets.agent import IndexedExtra
 
 

@@ -26,7 +26,7 @@ import torch
 import yaml
 from report_files import write_report
 
-from trama_cli.learn.trama_method import CODES_FIELD
+from trama_cli.methods.trama import CODES_FIELD
 from trama_cli.runs import BUFFER_FILE, RunFolder
 from trama_cli.trama.classifier import ClassifierTrainer
 from trama_cli.trama.embedding import trajectory_embedding

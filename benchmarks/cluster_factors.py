@@ -24,7 +24,7 @@ from classifier_inputs import kmeans_labels, run_embeddings
 from report_files import write_report
 from sklearn.metrics import adjusted_rand_score, normalized_mutual_info_score
 
-from trama_cli.learn.trama_method import LABEL_FIELD
+from trama_cli.methods.trama import LABEL_FIELD
 from trama_cli.runs import BUFFER_FILE, RunFolder
 
 

@@ -22,7 +22,7 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 TESTS = ["tests/learn/test_baseline_wiring.py", "tests/baselines"]
-EMC, LAGMA = "trama_cli/baselines/emc.py", "trama_cli/baselines/lagma.py"
+EMC, LAGMA = "trama_cli/methods/emc.py", "trama_cli/methods/lagma.py"
 
 # (name, file, original text, mutated text)
 MUTATIONS = [

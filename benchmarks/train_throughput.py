@@ -227,8 +227,8 @@ def bench_buffer() -> None:
 def bench_float16() -> None:
     """Round-trip error of float16 storage on real simulator data, and the Q-value change it causes."""
     from trama_cli.envs import make_env
-    from trama_cli.learn.methods import VDN
     from trama_cli.learn.runner import run_episodes
+    from trama_cli.methods.factorisation import VDN
 
     env = make_env("surcomb4", 32, 0)
     spec = EnvSpec.from_env_info(env.env_info)

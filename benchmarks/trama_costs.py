@@ -173,8 +173,9 @@ def update_costs(T: int = 100, updates: int = 20, batch: int = 32, device: str =
     from trama_cli.learn.episodes import Episodes
     from trama_cli.learn.learner import QLearner
     from trama_cli.learn.loop import vqvae_step_due
-    from trama_cli.learn.methods import QPLEX, EnvSpec
-    from trama_cli.learn.trama_method import CLASS_FIELD, LABEL_FIELD, TramaMethod
+    from trama_cli.learn.methods import EnvSpec
+    from trama_cli.methods.factorisation import QPLEX
+    from trama_cli.methods.trama import CLASS_FIELD, LABEL_FIELD, TramaMethod
     from trama_cli.nets.agent import RNNAgent, agent_input_dim
     from trama_cli.task_defaults import resolve
 

@@ -21,6 +21,8 @@ RULES: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
     "trama_cli/analysis/": (("trama_cli.analysis",), ("trama_cli.learn.experiment", "trama_cli.cli", "trama_cli.sweep")),
     "trama_cli/learn/": (("trama_cli.learn",), ("trama_cli.cli", "trama_cli.sweep", "trama_cli.analysis")),
     "trama_cli/baselines/": (("trama_cli.baselines",), ("trama_cli.cli", "trama_cli.sweep", "trama_cli.analysis")),
+    "trama_cli/methods/": (("trama_cli.methods",), ("trama_cli.cli", "trama_cli.sweep", "trama_cli.analysis",
+                                                  "trama_cli.learn.loop", "trama_cli.learn.experiment")),
     "trama_cli/trama/": (("trama_cli.trama",), ("trama_cli.learn", "trama_cli.analysis")),
     "trama_cli/nets/": (("trama_cli.nets",), ("trama_cli.learn", "trama_cli.trama", "trama_cli.config")),
     "trama_cli/envs/": (("trama_cli.envs",), ("trama_cli.learn", "trama_cli.trama")),

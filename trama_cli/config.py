@@ -19,6 +19,7 @@ import yaml
 
 from trama_cli.baselines.config import EmcConfig, LagmaConfig
 from trama_cli.errors import UserError
+from trama_cli.methods import method_names
 from trama_cli.nets.gru_kernels import GRU_KERNELS
 from trama_cli.presets import check_preset
 from trama_cli.trama.config import TramaConfig
@@ -170,15 +171,15 @@ class EnvConfig:
     spends its time launching the simulator's many small ops; a large B is where the GPU pays."""
 
 
-METHOD_NAMES = ("vdn", "qmix", "qplex", "trama", "emc", "lagma")
-"""The learning methods (learn/registry.py builds each), named here so the CLI lists them without loading torch."""
+
 
 
 def resolve_method(name: str) -> str:
     """The method called `name`, case-insensitive like task names; UserError listing the choices otherwise."""
     method = name.strip().lower()
-    if method not in METHOD_NAMES:
-        raise UserError(f"unknown method {name!r}; choose one of: {', '.join(METHOD_NAMES)}")
+    names = method_names()
+    if method not in names:
+        raise UserError(f"unknown method {name!r}; choose one of: {', '.join(names)}")
     return method
 
 

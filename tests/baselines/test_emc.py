@@ -8,12 +8,13 @@ import math
 import pytest
 import torch
 
-from trama_cli.baselines.emc import curiosity_reward, episodic_loss, episodic_targets, prediction_errors
 from trama_cli.baselines.episodic_memory import EpisodicMemory
 from trama_cli.baselines.returns import returns_to_go
 from trama_cli.config import Config
 from trama_cli.learn.learner import QLearner
-from trama_cli.learn.methods import VDN, EnvSpec
+from trama_cli.learn.methods import EnvSpec
+from trama_cli.methods.emc import curiosity_reward, episodic_loss, episodic_targets, prediction_errors
+from trama_cli.methods.factorisation import VDN
 from trama_cli.nets.agent import RNNAgent, agent_input_dim
 
 S1, S2, S3 = [1.0, 0.0, 2.0], [0.0, 1.0, 0.0], [3.0, 3.0, 3.0]
@@ -143,8 +144,8 @@ def tiny_batch_and_spec():
 
 
 def test_stored_episodes_write_every_state_with_its_return_and_the_update_looks_up_the_next_state(tiny_batch_and_spec):
-    from trama_cli.baselines.emc import EMC, MEMORY_FOUND_FIELD, MEMORY_TARGET_FIELD
     from trama_cli.learn.buffer import ReplayBuffer
+    from trama_cli.methods.emc import EMC, MEMORY_FOUND_FIELD, MEMORY_TARGET_FIELD
 
     batch, spec = tiny_batch_and_spec
     cfg = Config(method="emc")

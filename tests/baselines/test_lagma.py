@@ -6,8 +6,8 @@ from __future__ import annotations
 import pytest
 import torch
 
-from trama_cli.baselines.lagma import goal_bonus, latent_goals
 from trama_cli.baselines.lagma_memory import CodeValues, GoalSequences
+from trama_cli.methods.lagma import goal_bonus, latent_goals
 
 
 def test_code_values_are_the_mean_of_the_last_m_returns_per_code():

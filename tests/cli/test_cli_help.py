@@ -13,9 +13,8 @@ import pytest
 from typer.testing import CliRunner
 
 from trama_cli.cli.app import app
-from trama_cli.config import METHOD_NAMES
 from trama_cli.learn.experiment import resolve_new_config
-from trama_cli.learn.registry import METHODS
+from trama_cli.methods import method_names
 
 HEAVY = ("torch", "scipy", "sklearn", "pandas", "matplotlib")
 REPO = Path(__file__).resolve().parents[2]
@@ -90,7 +89,7 @@ def test_method_names_are_case_insensitive_like_task_names():
 
 
 def test_the_cli_lists_the_methods_learn_builds():
-    assert tuple(METHODS) == METHOD_NAMES
+    assert method_names() == ("vdn", "qmix", "qplex", "trama", "emc", "lagma")
 
 
 @pytest.mark.parametrize("value", ["x", "1"])

@@ -10,13 +10,13 @@ import copy
 import pytest
 import torch
 
-import trama_cli.baselines.lagma as lagma_module
-from trama_cli.baselines.emc import INTRINSIC_FIELD, MEMORY_FOUND_FIELD, MEMORY_TARGET_FIELD
-from trama_cli.baselines.lagma import GOAL_REACHED_FIELD
+import trama_cli.methods.lagma as lagma_module
 from trama_cli.learn.build import build
 from trama_cli.learn.episodes import state_mask
 from trama_cli.learn.learner import batch_agent_inputs
 from trama_cli.learn.runner import run_episodes
+from trama_cli.methods.emc import INTRINSIC_FIELD, MEMORY_FOUND_FIELD, MEMORY_TARGET_FIELD
+from trama_cli.methods.lagma import GOAL_REACHED_FIELD
 from trama_cli.trama.coverage import j_t
 
 

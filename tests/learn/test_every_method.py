@@ -8,17 +8,17 @@ import torch
 from typer.testing import CliRunner
 
 from trama_cli.cli.app import app
-from trama_cli.config import METHOD_NAMES, config_to_yaml, load_config_yaml
+from trama_cli.config import config_to_yaml, load_config_yaml
 from trama_cli.learn.build import build, default_env_factory
 from trama_cli.learn.experiment import resolve_new_config, resume_run
 from trama_cli.learn.loop import train
-from trama_cli.learn.registry import METHODS
+from trama_cli.methods import method_class, method_names
 from trama_cli.runs import RunFolder, read_metrics
 
 SMALL = ["test.episodes=2", "test.interval_steps=200", "log.interval_steps=100", "checkpoint.interval_steps=200",
          "learner.batch_size_episodes=4", "buffer.capacity_episodes=32", "emc.memory_capacity=4096",
          "lagma.warmup_t_env=100"]
-EVERY = sorted(METHODS)
+EVERY = list(method_names())
 
 
 def tiny(method: str, t_max: int):
@@ -40,13 +40,18 @@ def tensors_equal(a, b) -> bool:
 
 
 def test_the_registry_and_the_cli_know_the_same_methods():
-    assert set(METHODS) == set(METHOD_NAMES)
+    assert all(method_class(m).name == m for m in EVERY)  # each entry's class answers to its name
     result = CliRunner().invoke(app, ["train", "--help"], terminal_width=200)
     assert all(m in result.output for m in EVERY)
 
 
 @pytest.mark.parametrize("method", EVERY)
 def test_every_method_trains_resumes_exactly_and_round_trips(tmp_path, method):
+    check_trains_resumes_and_round_trips(tmp_path, method)
+
+
+def check_trains_resumes_and_round_trips(tmp_path, method: str) -> None:
+    """A tiny train on surcomb4, an exact resume from a mid-run checkpoint, a checkpoint and a config round-trip."""
     factory = default_env_factory("sim", "cpu")
     whole_cfg = tiny(method, 600)
     whole = RunFolder.create(tmp_path / "whole", whole_cfg)

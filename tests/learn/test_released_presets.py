@@ -54,7 +54,7 @@ def test_updates_per_episode_rounds_and_targets_in_real_episodes(tmp_path, make_
 
 
 def test_lagma_steps_its_vqvae_with_the_configured_codebook_gradient(make_config, make_cue_factory, monkeypatch):
-    import trama_cli.baselines.lagma as lagma
+    import trama_cli.methods.lagma as lagma
 
     seen = []
     real = lagma.vqvae_step

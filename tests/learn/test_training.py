@@ -23,7 +23,8 @@ def comparable(rows):
 
 def random_policy_return(factory, n_episodes=256):
     env = factory("cue_match", n_episodes, 123)
-    from trama_cli.learn.methods import VDN, EnvSpec
+    from trama_cli.learn.methods import EnvSpec
+    from trama_cli.methods.factorisation import VDN
 
     spec = EnvSpec.from_env_info(env.env_info)
     method = VDN(None, spec, torch.Generator())

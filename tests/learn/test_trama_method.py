@@ -15,7 +15,7 @@ from trama_cli.learn.checkpoint import saved_counters
 from trama_cli.learn.counters import Counters
 from trama_cli.learn.loop import after_store, train, update_once
 from trama_cli.learn.runner import run_episodes
-from trama_cli.learn.trama_method import (
+from trama_cli.methods.trama import (
     CLASS_FIELD,
     CODES_FIELD,
     LABEL_FIELD,
@@ -440,7 +440,7 @@ def test_a_checkpoint_with_the_schedule_in_learner_and_method_resumes_exactly(tm
 
 def test_recorded_classes_repeat_the_last_class_after_the_end():
     from trama_cli.learn.episodes import Episodes
-    from trama_cli.learn.trama_method import recorded_classes
+    from trama_cli.methods.trama import recorded_classes
 
     cls = torch.tensor([[[0, 1], [2, 2], [-1, -1], [-1, -1]], [[1, 0], [-1, -1], [-1, -1], [-1, -1]]])  # [2, T+1=4, 2]
     z = torch.zeros(2, 4)

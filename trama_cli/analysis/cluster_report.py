@@ -30,7 +30,7 @@ from trama_cli.errors import UserError, warn
 from trama_cli.learn.build import EnvFactory, derive_seed
 from trama_cli.learn.evaluate import MAX_ENVS_PER_ROUND, load_policy
 from trama_cli.learn.runner import run_episodes
-from trama_cli.learn.trama_method import CLASS_FIELD, TramaMethod, majority_class, state_mask
+from trama_cli.methods.trama import CLASS_FIELD, TramaMethod, majority_class, state_mask
 from trama_cli.runs import RunFolder, atomic_write_text
 from trama_cli.trama.clustering import TrajectoryClusterer
 

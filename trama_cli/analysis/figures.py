@@ -30,13 +30,18 @@ def save(fig: Figure, out_dir: Path, stem: str, *, pdf: bool = False) -> Path:
 
 # The methods and the released preset keep one colour in every figure, whichever of them a figure shows, so
 # figures of one results folder read together; other groups (ablations, config splits) take the colours left.
-FIXED_COLOURS = {"qmix": "C0", "qplex": "C1", "trama-released": "C2", "trama": "C3", "vdn": "C4", "emc": "C5",
-                 "lagma": "C6", "qplex-released": "C7"}
+def fixed_colours() -> dict[str, str]:
+    """Each registered method's colour (trama_cli/methods/), and the two `released` labels the results show."""
+    from trama_cli.methods import entries
+
+    colours = {name: e.colour for name, e in entries().items() if e.colour is not None}
+    return {**colours, "trama-released": "C2", "qplex-released": "C7"}
 
 
 def label_colours(names: Sequence[str]) -> dict[str, str]:
     """Matplotlib colour per group name: the fixed one of a plain method label, else the next unused."""
-    colour = {n: FIXED_COLOURS[n] for n in names if n in FIXED_COLOURS}
+    fixed = fixed_colours()
+    colour = {n: fixed[n] for n in names if n in fixed}
     free = [f"C{i}" for i in range(10) if f"C{i}" not in colour.values()] or [f"C{i}" for i in range(10)]
     for i, n in enumerate(n for n in names if n not in colour):
         colour[n] = free[i % len(free)]

@@ -15,9 +15,10 @@ from rich.progress import BarColumn, Progress, TextColumn
 from trama_cli import schema
 from trama_cli.cli.common import DEVICE_HELP, SIM_DEVICE_HELP, App
 from trama_cli.cli.envs import BACKEND_HELP, Backend
-from trama_cli.config import METHOD_NAMES, Config
+from trama_cli.config import Config
 from trama_cli.errors import UserError
 from trama_cli.learn.experiment import evaluate, new_run, resolve_new_config, resume_run
+from trama_cli.methods import method_names
 from trama_cli.presets import preset_help
 from trama_cli.trama.config import ABLATIONS, parse_class_input
 
@@ -27,7 +28,7 @@ if TYPE_CHECKING:
     from trama_cli.learn.counters import Counters
     from trama_cli.runs import RunFolder
 
-METHOD_HELP = f"Learning method, one of {', '.join(METHOD_NAMES)} (case-insensitive)."
+METHOD_HELP = f"Learning method, one of {', '.join(method_names())} (case-insensitive; trama_cli/methods/)."
 N_CL_HELP = "TRAMA only: number of trajectory classes K (an integer >= 2), or auto (adaptive)."
 
 
@@ -184,7 +185,7 @@ def register(app: App) -> None:
     @app.command("train")
     def train_cmd(
         task: str = typer.Argument(None, help="Task name (see `trama tasks`); not used with --resume."),
-        method: str = typer.Option("trama", "--method", metavar="<" + "|".join(METHOD_NAMES) + ">", help=METHOD_HELP),
+        method: str = typer.Option("trama", "--method", metavar="<" + "|".join(method_names()) + ">", help=METHOD_HELP),
         seed: int = typer.Option(0, "--seed", help="Root seed of every random stream."),
         t_max: int = typer.Option(None, "--t-max", show_default=f"{Config.t_max:,}",
                                   help="Env steps to train for, summed over the batch of envs (config t_max)."),

@@ -72,7 +72,7 @@ def build_agent_and_method(cfg: Config, spec: EnvSpec) -> tuple[RNNAgent, Method
     torch.manual_seed(derive_seed(cfg.seed, "init"))
     with HOST:
         method = build_method(cfg, spec, torch.Generator(HOST).manual_seed(derive_seed(cfg.seed, "method")))
-        agent = RNNAgent(agent_input_dim(spec.obs_dim, spec.n_actions, spec.n_agents, method.extra_dim), spec.n_actions, cfg.agent.hidden_dim)
+        agent = method.build_agent(agent_input_dim(spec.obs_dim, spec.n_actions, spec.n_agents, method.extra_dim))
         mixer = method.build_mixer()
     # Moved before the learner copies its targets and builds its optimiser, so both live on the device too.
     method.to(device)

@@ -143,7 +143,7 @@ def set_class_input(policy: LoadedPolicy, class_input: str, seed: int, oracle: t
     """Switch a TRAMA policy's class input; the draws have their own stream of the eval seed, so the
     environment's and the predicted runs' randomness are those of the default evaluation."""
     from trama_cli.errors import UserError
-    from trama_cli.learn.trama_method import TramaMethod
+    from trama_cli.methods.trama import TramaMethod
 
     if not isinstance(policy.method, TramaMethod):
         raise UserError(f"--class-input {class_input} applies to TRAMA runs only; this run is {policy.cfg.method}")

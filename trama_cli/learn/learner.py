@@ -96,7 +96,7 @@ class QLearner:
 
         mask = batch.filled  # [B, T]
         # Padded slots have no available action; let them "have" no-op so no -1e7 values leak into sums.
-        avail = batch.avail.clone()
+        avail = self.method.learn_avail(batch).clone()
         avail[..., 0] |= ~avail.any(dim=-1)
         q_taken = chosen_q(q[:, :-1], batch.actions)  # [B, T, A]
         q_max = q[:, :-1].detach().masked_fill(~avail[:, :-1], -1e7).max(dim=-1).values

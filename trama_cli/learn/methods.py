@@ -3,7 +3,7 @@
 A `Method` owns what differs between methods: which mixer, an optional extra agent input, extra networks
 and losses, extra buffer fields, and loop hooks. The learner and the training loop call the hooks below at
 fixed points; every default is a no-op, so VDN/QMIX/QPLEX are just "which mixer". The name -> method map
-that builds them, METHODS, is learn/registry.py, above every method (TRAMA in learn/trama_method.py; EMC and
+that builds them, METHODS, is learn/registry.py, above every method (TRAMA in methods/trama.py; EMC and
 LAGMA, the paper's memory-based baselines, in trama_cli/baselines/), so this contract imports none of them.
 
 Hook points (where they are called):
@@ -41,7 +41,7 @@ from trama_cli import schema
 from trama_cli.config import Config
 from trama_cli.learn.buffer import ReplayBuffer
 from trama_cli.learn.episodes import BufferField, Episodes
-from trama_cli.nets.agent import Extra
+from trama_cli.nets.agent import Extra, RNNAgent
 from trama_cli.nets.mixers import Mixer, QMixer, QPLEXMixer, VDNMixer
 
 
@@ -112,6 +112,23 @@ class Method:
         return self
 
     # --- networks, losses, buffer --------------------------------------------------------------------------
+    def build_agent(self, input_dim: int) -> nn.Module:
+        """The agent network (default: the GRU agent of nets/agent.py, cfg.agent.hidden_dim wide). Another family
+        (a transformer over entity tokens, a role policy) returns its own module with the same interface:
+        `initial_state`, `step`, `unroll` and `device`, as RNNAgent has them."""
+        return RNNAgent(input_dim, self.spec.n_actions, self.cfg.agent.hidden_dim)
+
+    def restrict_actions(self, avail: torch.Tensor, state: Any, ctx: RolloutContext) -> torch.Tensor:
+        """Rollouts: the actions each agent may take this step, avail [B, A, n] bool (default: the env's). A
+        role or subtask method narrows it to the current role's action subset; it must leave every agent at
+        least one action."""
+        return avail
+
+    def learn_avail(self, batch: Episodes) -> torch.Tensor:
+        """Learner: the available actions [B, T+1, A, n] its max and argmax range over (default: the env's, as
+        recorded); a method that restricted actions in rollouts restricts them here the same way."""
+        return batch.avail
+
     def rl_modules(self) -> list[nn.Module]:
         return []
 
@@ -209,18 +226,3 @@ def make_mixer(kind: str, cfg: Config, spec: EnvSpec) -> Mixer:
             n_heads=m.n_heads, n_kernels=m.n_kernels, attention_reg_coef=m.attention_reg_coef,
         )
     raise ValueError(f"unknown mixer {kind!r}; expected vdn, qmix or qplex")
-
-
-class VDN(Method):
-    name = "vdn"
-    mixer_kind = "vdn"
-
-
-class QMIX(Method):
-    name = "qmix"
-    mixer_kind = "qmix"
-
-
-class QPLEX(Method):
-    name = "qplex"
-    mixer_kind = "qplex"

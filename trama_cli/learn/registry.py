@@ -1,34 +1,27 @@
-"""Every learning method by the name `--method` gives it: the one place that knows them all.
+"""Build the method a config names, from the one list of methods (trama_cli/methods/__init__.py).
 
-It sits above the methods (learn/methods.py holds their contract and the mixer-only baselines), so a method
-module never imports the registry and the registry imports each method at the top.
+The list is data: each method's class is imported here on first use, so no module imports every method and a
+method added in its own module (or by a plugin) needs no line here.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
-
 import torch
 
-from trama_cli.baselines.emc import EMC
-from trama_cli.baselines.lagma import LAGMA
 from trama_cli.config import Config
 from trama_cli.errors import UserError
-from trama_cli.learn.methods import QMIX, QPLEX, VDN, EnvSpec, Method
-from trama_cli.learn.trama_method import TramaMethod
-
-MethodFactory = Callable[[Config, EnvSpec, torch.Generator], Method]
-
-METHODS: dict[str, MethodFactory] = {
-    "vdn": VDN, "qmix": QMIX, "qplex": QPLEX, "trama": TramaMethod, "emc": EMC, "lagma": LAGMA,
-}
+from trama_cli.learn.methods import EnvSpec, Method
+from trama_cli.methods import method_class, method_names
 
 
 def check_method(name: str) -> None:
-    if name not in METHODS:
-        raise UserError(f"unknown method {name!r}; choose one of: {', '.join(METHODS)}")
+    if name not in method_names():
+        raise UserError(f"unknown method {name!r}; choose one of: {', '.join(method_names())}")
 
 
 def build_method(cfg: Config, spec: EnvSpec, generator: torch.Generator) -> Method:
     check_method(cfg.method)
-    return METHODS[cfg.method](cfg, spec, generator)
+    cls = method_class(cfg.method)
+    if not (isinstance(cls, type) and issubclass(cls, Method)):
+        raise UserError(f"method {cfg.method!r} names {cls!r}, which is not a trama_cli.learn.methods.Method")
+    return cls(cfg, spec, generator)

@@ -68,7 +68,7 @@ def run_episodes(
         if extra is not None:
             inputs = torch.cat([inputs, extra], dim=-1)
         q, h = agent.step(inputs, h)
-        avail_net = avail.to(net)
+        avail_net = method.restrict_actions(avail.to(net), mstate, ctx)
         actions = greedy_actions(q, avail_net) if test else epsilon_greedy(q, avail_net, epsilon, generator)
         last_actions = torch.where(running[:, None], actions.to(obs.device), 0)
         return actions, step_values

@@ -29,7 +29,8 @@ from trama_cli.config import Config
 from trama_cli.learn.buffer import ReplayBuffer
 from trama_cli.learn.episodes import Episodes, state_mask
 from trama_cli.learn.learner import QLearner, batch_agent_inputs
-from trama_cli.learn.methods import QPLEX, VDN, EnvSpec
+from trama_cli.learn.methods import EnvSpec
+from trama_cli.methods.factorisation import QPLEX, VDN
 from trama_cli.nets.agent import RNNAgent, agent_input_dim
 
 INTRINSIC_FIELD = "emc_intrinsic"  # [B, T] intrinsic reward of each sampled transition

@@ -24,7 +24,8 @@ from trama_cli.baselines.returns import returns_to_go
 from trama_cli.config import Config
 from trama_cli.learn.buffer import ReplayBuffer
 from trama_cli.learn.episodes import Episodes, state_mask
-from trama_cli.learn.methods import QMIX, EnvSpec
+from trama_cli.learn.methods import EnvSpec
+from trama_cli.methods.factorisation import QMIX
 from trama_cli.nets.vqvae import StateVQVAE, codes_in_use
 from trama_cli.trama.coverage import batch_coverage_weights
 from trama_cli.trama.vqvae_step import vqvae_step
