@@ -31,6 +31,7 @@ Hook points (where they are called):
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -212,17 +213,29 @@ class Method:
         """Load what `policy_state_dict` wrote."""
 
 
-def make_mixer(kind: str, cfg: Config, spec: EnvSpec) -> Mixer:
-    """The mixer `kind` (vdn, qmix or qplex) for `spec`, sized by cfg.mixer."""
-    n, s, a = spec.n_agents, spec.state_dim, spec.n_actions
+def _vdn(cfg: Config, spec: EnvSpec) -> Mixer:
+    return VDNMixer(spec.n_agents, spec.state_dim, spec.n_actions)
+
+
+def _qmix(cfg: Config, spec: EnvSpec) -> Mixer:
+    return QMixer(spec.n_agents, spec.state_dim, spec.n_actions, cfg.mixer.embed_dim, cfg.mixer.hypernet_embed)
+
+
+def _qplex(cfg: Config, spec: EnvSpec) -> Mixer:
     m = cfg.mixer
-    if kind == "vdn":
-        return VDNMixer(n, s, a)
-    if kind == "qmix":
-        return QMixer(n, s, a, m.embed_dim, m.hypernet_embed)
-    if kind == "qplex":
-        return QPLEXMixer(
-            n, s, a, unit_dim=spec.unit_dim, embed_dim=m.embed_dim, hypernet_embed=m.hypernet_embed,
-            n_heads=m.n_heads, n_kernels=m.n_kernels, attention_reg_coef=m.attention_reg_coef,
-        )
-    raise ValueError(f"unknown mixer {kind!r}; expected vdn, qmix or qplex")
+    return QPLEXMixer(
+        spec.n_agents, spec.state_dim, spec.n_actions, unit_dim=spec.unit_dim, embed_dim=m.embed_dim,
+        hypernet_embed=m.hypernet_embed, n_heads=m.n_heads, n_kernels=m.n_kernels,
+        attention_reg_coef=m.attention_reg_coef,
+    )
+
+
+MIXERS: dict[str, Callable[[Config, EnvSpec], Mixer]] = {"vdn": _vdn, "qmix": _qmix, "qplex": _qplex}
+"""Mixer name -> builder sized by cfg.mixer; a method's `mixer_kind` names one (a new mixer: one entry)."""
+
+
+def make_mixer(kind: str, cfg: Config, spec: EnvSpec) -> Mixer:
+    """The mixer `kind` (a MIXERS name) for `spec`."""
+    if kind not in MIXERS:
+        raise ValueError(f"unknown mixer {kind!r}; expected one of {', '.join(MIXERS)}")
+    return MIXERS[kind](cfg, spec)
