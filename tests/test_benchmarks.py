@@ -173,3 +173,18 @@ def test_class_input_ablation_measures_return_gaps_and_action_changes(tiny_runs,
     with pytest.raises(SystemExit, match="no TRAMA runs"):
         cia.main([str(tiny_runs / "qmix" / "qmix_seed0")])
     capsys.readouterr()
+
+
+def test_train_ab_names_both_sides_commands_and_refuses_an_unknown_commit():
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[1] / "benchmarks" / "train_ab.py"
+    dry = subprocess.run([sys.executable, str(script), "HEAD", "--dry-run", "--t-max", "1234"], capture_output=True, text=True)
+    assert dry.returncode == 0
+    lines = dry.stdout.splitlines()
+    assert len(lines) == 2 and all("--t-max 1234 --threads 1" in line for line in lines)
+    assert "trama.cluster_start_t_env=10000" in lines[1]
+    bad = subprocess.run([sys.executable, str(script), "no-such-ref"], capture_output=True, text=True)
+    assert bad.returncode == 2 and "is not a commit" in bad.stderr

@@ -1,0 +1,87 @@
+"""Whole-training A/B: the same `trama train` at a reference commit and at this tree, alternated, one thread each.
+
+    .venv/bin/python benchmarks/train_ab.py REF [--pairs 3] [--t-max 30000] [--methods qplex,trama]
+
+REF is any commit (a tag, a hash, HEAD~5): it is checked out as a detached git worktree in a temporary folder
+and run from there with this venv's packages (PYTHONPATH puts its trama_cli first), so only trama's own code
+differs. Each method runs `trama train surcomb4 --method M --t-max T --threads 1` (TRAMA clustering from 10k
+steps, so its clustering and classifier are in the measured time), REF and HEAD alternately, `--pairs` times;
+every process is timed whole (start-up and the GRU kernel build included, as a user waits for them). Interleaving
+spreads a busy neighbour evenly over both sides. Prints CSV rows and, per method, the median of the per-pair
+ratios REF time / HEAD time (above 1: HEAD is faster).
+Prints CSV: benchmark,case,metric,value,unit
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+EXTRA = {"trama": ["--set", "trama.cluster_start_t_env=10000"]}
+
+
+def train_command(method: str, t_max: int, runs: Path, name: str) -> list[str]:
+    return [sys.executable, "-m", "trama_cli.cli.app", "train", "surcomb4", "--method", method, "--t-max", str(t_max),
+            "--threads", "1", "--runs-dir", str(runs), "--name", name, *EXTRA.get(method, [])]
+
+
+def timed(cmd: list[str], tree: Path) -> float:
+    env = {**os.environ, "PYTHONPATH": str(tree), "OMP_NUM_THREADS": "1"}
+    start = time.perf_counter()
+    subprocess.run(cmd, cwd=tree, env=env, check=True, capture_output=True, text=True)
+    return time.perf_counter() - start
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("ref", help="the reference commit")
+    parser.add_argument("--pairs", type=int, default=3)
+    parser.add_argument("--t-max", type=int, default=30_000)
+    parser.add_argument("--methods", default="qplex,trama")
+    parser.add_argument("--dry-run", action="store_true", help="print the commands and stop")
+    args = parser.parse_args()
+    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+    resolved = subprocess.run(["git", "-C", str(REPO), "rev-parse", "--verify", f"{args.ref}^{{commit}}"],
+                              capture_output=True, text=True)
+    if resolved.returncode != 0:
+        print(f"train_ab.py: {args.ref!r} is not a commit of this repository", file=sys.stderr)
+        return 2
+    ref = resolved.stdout.strip()
+    head = subprocess.run(["git", "-C", str(REPO), "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
+    if args.dry_run:
+        for m in methods:
+            print(" ".join(train_command(m, args.t_max, Path("RUNS"), "ab")))
+        return 0
+    print("benchmark,case,metric,value,unit")
+    with tempfile.TemporaryDirectory() as tmp:
+        worktree = Path(tmp) / "ref"
+        subprocess.run(["git", "-C", str(REPO), "worktree", "add", "--detach", str(worktree), ref], check=True,
+                       capture_output=True)
+        try:
+            for method in methods:
+                ratios = []
+                for i in range(args.pairs):
+                    times = {}
+                    for side, tree in (("ref", worktree), ("head", REPO)):  # alternated within each pair
+                        runs = Path(tmp) / f"runs_{side}"
+                        times[side] = timed(train_command(method, args.t_max, runs, f"{method}_{i}"), tree)
+                        shutil.rmtree(runs, ignore_errors=True)
+                        print(f"train_ab,{method} {side} pair {i},wall_s,{times[side]:.1f},s", flush=True)
+                    ratios.append(times["ref"] / times["head"])
+                print(f"train_ab,{method} {ref[:7]} vs {head[:7]},median_speedup,{statistics.median(ratios):.2f},x",
+                      flush=True)
+        finally:
+            subprocess.run(["git", "-C", str(REPO), "worktree", "remove", "--force", str(worktree)], capture_output=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
