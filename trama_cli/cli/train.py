@@ -17,7 +17,7 @@ from trama_cli.cli.common import DEVICE_HELP, SIM_DEVICE_HELP, App
 from trama_cli.cli.envs import BACKEND_HELP, Backend
 from trama_cli.config import Config
 from trama_cli.errors import UserError
-from trama_cli.learn.experiment import evaluate, new_run, resolve_new_config, resume_run
+from trama_cli.learn.experiment import config_from_file, evaluate, new_run, resolve_new_config, resume_run
 from trama_cli.methods import method_names
 from trama_cli.presets import preset_help
 from trama_cli.trama.config import ABLATIONS, parse_class_input
@@ -186,7 +186,11 @@ def register(app: App) -> None:
     def train_cmd(
         task: str = typer.Argument(None, help="Task name (see `trama tasks`); not used with --resume."),
         method: str = typer.Option("trama", "--method", metavar="<" + "|".join(method_names()) + ">", help=METHOD_HELP),
-        seed: int = typer.Option(0, "--seed", help="Root seed of every random stream."),
+        seed: int = typer.Option(None, "--seed", show_default="0", help="Root seed of every random stream."),
+        config_file: Path = typer.Option(
+            None, "--config", help="Start from this config.yaml (a run folder's, or one a sweep wrote) instead of "
+            "TASK, the method and the preset: every field from the file, then the seed, budget and overrides given "
+            "here."),
         t_max: int = typer.Option(None, "--t-max", show_default=f"{Config.t_max:,}",
                                   help="Env steps to train for, summed over the batch of envs (config t_max)."),
         batch_envs: int = typer.Option(None, "--batch-envs", show_default=str(Config.batch_envs),
@@ -207,8 +211,8 @@ def register(app: App) -> None:
         preset: str = typer.Option(
             "paper", "--preset",
             help=f"Named set of config values applied before --set. {preset_help()} "
-            "trama.* values apply to TRAMA, the QPLEX attention regulariser to qplex and trama; "
-            "vdn and qmix are the same under both. Listed in trama_cli/presets.py.",
+            "Each method's released values are its entry in trama_cli/methods/__init__.py; "
+            "vdn and qmix are the same under both.",
         ),
         threads: int = typer.Option(
             None, "--threads", help="Torch CPU threads (default: OMP_NUM_THREADS if set, else 1, which stays fast when other "
@@ -231,7 +235,7 @@ def register(app: App) -> None:
         console = Console()
         if resume is not None:
             if task is not None or overrides or name is not None or batch_envs is not None or preset != "paper" or any(
-                v is not None for v in (mixer, n_cl, ablation, backend)
+                v is not None for v in (mixer, n_cl, ablation, backend, seed, config_file)
             ):
                 raise UserError(
                     "with --resume the configuration comes from RUN_DIR/config.yaml; only --t-max, --device and "
@@ -241,12 +245,23 @@ def register(app: App) -> None:
             counters = run_training(
                 run, cfg, resume=True, checkpoint=start_from, console=console, threads=threads, loggers=loggers
             )
+        elif config_file is not None:
+            if task is not None or batch_envs is not None or preset != "paper" or method != "trama" or any(
+                v is not None for v in (mixer, n_cl, ablation, backend)
+            ):
+                raise UserError("with --config the run's task, method, preset and options come from the file; only "
+                                "--seed, --t-max, --set, --device, --sim-device, --name and --runs-dir may be given")
+            cfg = config_from_file(config_file, seed=seed, t_max=t_max, overrides=overrides, device=device,
+                                   sim_device=sim_device)
+            run = new_run(cfg, runs_dir, name)
+            counters = run_training(run, cfg, resume=False, console=console, threads=threads, loggers=loggers)
         else:
             if task is None:
                 raise UserError("missing TASK; e.g. `trama train surcomb4 --method qmix` (or --resume RUN_DIR)")
             cfg = resolve_new_config(
-                task, method, seed, t_max, batch_envs, overrides, mixer=mixer, n_cl=n_cl, ablation=ablation,
-                backend=None if backend is None else backend.value, preset=preset, device=device, sim_device=sim_device,
+                task, method, 0 if seed is None else seed, t_max, batch_envs, overrides, mixer=mixer, n_cl=n_cl,
+                ablation=ablation, backend=None if backend is None else backend.value, preset=preset, device=device,
+                sim_device=sim_device,
             )
             run = new_run(cfg, runs_dir, name)
             counters = run_training(run, cfg, resume=False, console=console, threads=threads, loggers=loggers)

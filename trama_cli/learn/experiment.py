@@ -121,6 +121,29 @@ def preflight(cfg: Config) -> None:
         close_env(env)  # sc2: end the worker processes
 
 
+def config_from_file(path: Path, *, seed: int | None = None, t_max: int | None = None,
+                     overrides: Sequence[str] = (), device: str | None = None, sim_device: str | None = None) -> Config:
+    """`trama train --config FILE`: the config a config.yaml holds (a run folder's, or one `trama sweep` wrote),
+    then --seed, --t-max and --set where given, resolved and validated as a new run's."""
+    from trama_cli.config import load_config_yaml
+    from trama_cli.devices import resolve_devices
+    from trama_cli.task_defaults import resolve
+
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except OSError as err:
+        raise UserError(f"--config {path}: cannot read it ({err.strerror or err})") from None
+    cfg = load_config_yaml(text)
+    if seed is not None:
+        cfg = replace(cfg, seed=seed)
+    if t_max is not None:
+        cfg = replace(cfg, t_max=t_max)
+    cfg = with_devices(apply_overrides(cfg, list(overrides)), device, sim_device)
+    cfg = resolve(cfg)
+    validate(cfg)
+    return resolve_devices(cfg)
+
+
 def new_run(cfg: Config, runs_dir: Path, name: str | None = None, *, command: list[str] | None = None) -> RunFolder:
     """Create the run folder of a resolved config (resolve_new_config), after every check: the folder must
     not exist yet and the env and networks must build (preflight)."""

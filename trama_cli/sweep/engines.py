@@ -202,15 +202,17 @@ def is_finished(run: PlannedRun) -> bool:
     return bool(steps) and steps[-1] >= run.cfg.t_max
 
 
-def train_args(run: PlannedRun, runs_dir: Path, threads: int, loggers: Sequence[str]) -> list[str]:
+def train_args(run: PlannedRun, runs_dir: Path, threads: int, loggers: Sequence[str],
+               config_file: Path | None = None) -> list[str]:
     """Resume from the latest checkpoint, else start the run (a folder a killed run left before its first
-    checkpoint holds nothing a resume could use, and is started again)."""
+    checkpoint holds nothing a resume could use, and is started again): from its resolved config written to
+    `config_file` when given, else from its options."""
     if run.path.exists() and RunFolder(run.path).checkpoint_steps():
         args = run.resume_args()
     else:
         if run.path.exists():
             shutil.rmtree(run.path)
-        args = run.new_run_args(runs_dir)
+        args = run.new_run_args(runs_dir) if config_file is None else run.config_args(config_file, runs_dir)
     args += ["--threads", str(threads)]
     for logger in loggers:
         args += ["--logger", logger]
@@ -256,7 +258,7 @@ def run_sweep(
         while (queue or engine.running()) and stop.signal is None:
             while queue and engine.free_slots() > 0 and stop.signal is None:
                 run = queue.popleft()
-                args = train_args(run, runs_dir, threads, loggers)
+                args = train_args(run, runs_dir, threads, loggers, folder.config_path(run.key))
                 folder.set(run.key, "running", attempt=True)
                 engine.start(run.key, args, folder.log_path(run.key))
                 say(f"started {run.key}" + (" (resumed)" if "--resume" in args else ""))

@@ -26,6 +26,7 @@ from typing import Any
 
 import yaml
 
+from trama_cli.config import config_to_yaml
 from trama_cli.errors import UserError
 from trama_cli.runs import atomic_write_text
 from trama_cli.sweep.grid import PlannedRun
@@ -62,6 +63,10 @@ class SweepFolder:
     def status_path(self) -> Path:
         return self.path / STATUS_FILE
 
+    def config_path(self, key: str) -> Path:
+        """The resolved config a run of this sweep starts from (`trama train --config`)."""
+        return self.path / "configs" / f"{key.replace('/', '__')}.yaml"
+
     def log_path(self, key: str) -> Path:
         return self.path / "logs" / f"{key.replace('/', '__')}.log"
 
@@ -96,6 +101,9 @@ class SweepFolder:
             ],
         }
         atomic_write_text(self.grid_path, yaml.safe_dump(grid, sort_keys=False))
+        (self.path / "configs").mkdir(exist_ok=True)
+        for r in runs:
+            atomic_write_text(self.config_path(r.key), config_to_yaml(r.cfg))
         keys = [r.key for r in runs]
         self.runs = {k: self.runs.get(k, RunStatus()) for k in keys}
         self.save()

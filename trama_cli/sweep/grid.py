@@ -85,6 +85,11 @@ class PlannedRun:
             args += ["--set", item]
         return args
 
+    def config_args(self, config_file: Path, runs_dir: Path) -> list[str]:
+        """`trama train` arguments that create this run from its resolved config, written to `config_file`
+        (the sweep passes the Config itself rather than turning it back into options)."""
+        return ["--config", str(config_file), "--runs-dir", str(runs_dir)]
+
     def resume_args(self) -> list[str]:
         return ["--resume", str(self.path), "--t-max", str(self.cfg.t_max)]
 
