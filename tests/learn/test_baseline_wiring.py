@@ -159,3 +159,20 @@ def test_every_mutation_of_the_check_still_applies_to_the_code():
     for name, path, old, new in mutation_check.MUTATIONS:
         assert (root / path).read_text().count(old) == 1, f"{name}: its text moved; update benchmarks/mutation_check.py"
         assert old != new
+
+
+def test_lagma_stores_the_padded_slots_only_as_released(make_config, make_cue_factory):
+    pushed = {}
+    for padding in (False, True):
+        c, batch = built_with_batch(make_config, make_cue_factory, "lagma",
+                                    LAGMA_SMALL + [f"lagma.store_padding={str(padding).lower()}"])
+        m = c.method
+        batch.lengths[0] = 1  # a short episode: its slots past s_1 are padding
+        batch.filled[0, 1:] = False
+        seen = []
+        real_push = m.code_values.push
+        m.code_values.push = lambda codes, returns, _push=real_push, _seen=seen: _seen.append(len(codes)) or _push(codes, returns)
+        m.before_update(batch, t_env=2000, episode=5)
+        pushed[padding] = (seen[0], int(state_mask(batch).sum()), batch.state.shape[0] * batch.state.shape[1])
+    assert pushed[False][0] == pushed[False][1]  # real states only
+    assert pushed[True][0] == pushed[True][2] > pushed[True][1]  # every slot of the batch, padding included

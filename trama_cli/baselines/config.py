@@ -121,6 +121,11 @@ class LagmaConfig:
     """"code": per-element MSE reconstruction, every term a mean over episodes and timesteps (the released code,
     the paper's expectation over states); "paper": TRAMA's sums over timesteps divided by the episodes."""
 
+    store_padding: bool = False
+    """Whether the code returns and goal sequences also take the batch's padded slots (the zero state's code with
+    return 0), as the released code does (`--preset released`); False: real states only, as the paper's
+    definitions over an episode's states."""
+
     codebook_vq_grad: str = "paper"
     """How the codebook's VQ-term gradient is scaled: "paper" = the plain sum over the batch's states (the
     objective as written); "code" = each code's gradient divided by how many states chose it (the released

@@ -110,6 +110,6 @@ register(MethodEntry("trama", "trama_cli.methods.trama:TramaMethod",
 register(MethodEntry("emc", "trama_cli.methods.emc:EMC", "EMC: curiosity and episodic memory on QPLEX", "C5",
                      released={"learner.updates_per_episode": 2, "learner.target_update_interval_episodes": 100,
                                "emc.curiosity_target": "soft_target_x10", "mixer.attention_reg_coef": 0.001}))
-# aailabkaist/LAGMA: each code's VQ gradient divided by how many states chose it
+# aailabkaist/LAGMA: each code's VQ gradient divided by how many states chose it; padded slots stored too
 register(MethodEntry("lagma", "trama_cli.methods.lagma:LAGMA", "LAGMA: latent goals on QMIX", "C6",
-                     released={"lagma.codebook_vq_grad": "code"}))
+                     released={"lagma.codebook_vq_grad": "code", "lagma.store_padding": True}))

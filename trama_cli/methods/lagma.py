@@ -89,8 +89,11 @@ class LAGMA(QMIX):
         self._rows: dict[str, float] = {}
 
     def before_update(self, batch: Episodes, t_env: int, episode: int) -> None:
-        codes = self.vqvae.encode_codes(batch.state, state_mask(batch))  # [B, T+1], -1 past the end
-        self._rows = {schema.VQ_CODES_IN_USE: float(codes_in_use(codes))}
+        real = state_mask(batch)
+        # The release also stores the batch's padded slots (the zero state's code, return 0): lagma.store_padding.
+        mask = torch.ones_like(real) if self.lc.store_padding else real
+        codes = self.vqvae.encode_codes(batch.state, mask)  # [B, T+1], -1 where not stored
+        self._rows = {schema.VQ_CODES_IN_USE: float(codes_in_use(torch.where(real, codes, -1)))}
         if t_env < self.lc.warmup_t_env:
             batch.fields.pop(GOAL_REACHED_FIELD, None)
             return
@@ -99,8 +102,9 @@ class LAGMA(QMIX):
         if episode - self.last_value_episode >= self.lc.value_update_interval_episodes:
             self.code_values.push(codes[valid], returns[valid])
             self.last_value_episode = episode
+        lengths = torch.full_like(batch.lengths, codes.shape[1] - 1) if self.lc.store_padding else batch.lengths
         value, reached = latent_goals(
-            codes, batch.lengths, returns, self.code_values.values(), self.sequences, self.lc.sequence_every_steps,
+            codes, lengths, returns, self.code_values.values(), self.sequences, self.lc.sequence_every_steps,
             self.generator,
         )
         batch.fields[GOAL_VALUE_FIELD], batch.fields[GOAL_REACHED_FIELD] = value, reached
