@@ -47,14 +47,10 @@ def mapped_classes(episodes: pd.DataFrame) -> pd.DataFrame:
     keys = ["run_id", "task", "task_label"]
     if "classifier_class" not in predicted.columns:
         return pd.DataFrame(columns=[*keys, "mapped_class"])
+    from trama_cli.learn.evaluate import majority_of
+
     known = predicted[predicted["classifier_class"] >= 0]
-
-    def majority(classes: pd.Series) -> int:
-        counts = classes.astype(int).value_counts()
-        return int(counts[counts == counts.max()].index.min())
-
-    out = known.groupby(keys)["classifier_class"].apply(majority).rename("mapped_class").reset_index()
-    return out
+    return known.groupby(keys)["classifier_class"].apply(majority_of).rename("mapped_class").reset_index()
 
 
 def forced_class_matrix(episodes: pd.DataFrame) -> pd.DataFrame:

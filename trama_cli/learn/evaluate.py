@@ -134,9 +134,14 @@ def oracle_classes(rows: pd.DataFrame) -> torch.Tensor:
     n_ids = int(rows["task_id"].max()) + 1 if len(rows) else 0
     out = torch.full((max(n_ids, 1),), -1, dtype=torch.long)
     for task_id, classes in known.groupby("task_id")["classifier_class"]:
-        counts = classes.astype(int).value_counts()
-        out[int(task_id)] = int(counts[counts == counts.max()].index.min())
+        out[int(task_id)] = majority_of(classes)
     return out
+
+
+def majority_of(classes: pd.Series) -> int:
+    """The most frequent class of a non-empty series, the lowest on a tie."""
+    counts = classes.astype(int).value_counts()
+    return int(counts[counts == counts.max()].index.min())
 
 
 def set_class_input(policy: LoadedPolicy, class_input: str, seed: int, oracle: torch.Tensor | None = None) -> None:
