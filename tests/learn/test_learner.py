@@ -203,3 +203,20 @@ def test_compiled_gru_kernel_gives_the_same_update_as_torch_gru(method):
         assert runs["cpp"][0] == pytest.approx(runs["aten"][0], rel=1e-5)
         for p_cpp, p_aten in zip(runs["cpp"][1], runs["aten"][1], strict=True):
             torch.testing.assert_close(p_cpp, p_aten, rtol=1e-4, atol=1e-5)
+
+
+@pytest.mark.parametrize("method", ["qmix", "qplex"])
+def test_packed_unrolls_give_the_update_of_the_full_grid(method, monkeypatch):
+    """The learner's unrolls run on the episodes' own slots only (nets/agent.py `steps`); the loss and every
+    gradient equal those of unrolling the whole padded grid, to float rounding (1e-5 relative)."""
+    learner = make_learner(method)
+    batch = make_batch(seed=3, lengths=(6, 4, 4, 1), terminal=(True, False, True, True))
+    packed_loss, packed_grads = loss_and_grads(learner, batch)
+    full_unroll = RNNAgent.unroll
+    monkeypatch.setattr(RNNAgent, "unroll", lambda self, x, h0, kernel="auto", extra=None, steps=None:
+                        full_unroll(self, x, h0, kernel, extra, None))
+    grid_loss, grid_grads = loss_and_grads(learner, batch)
+    assert sum(float(g.abs().sum()) for g in grid_grads) > 0
+    assert packed_loss == pytest.approx(grid_loss, rel=1e-5)
+    for g, g_grid in zip(packed_grads, grid_grads, strict=True):
+        assert float((g - g_grid).abs().max() / g_grid.abs().max().clamp(min=1e-8)) < 1e-5

@@ -104,6 +104,42 @@ def test_steps_leave_each_episodes_needed_q_values_alone():
         torch.testing.assert_close(q * needed, q_all * needed, rtol=1e-5, atol=1e-5)
 
 
+@pytest.mark.parametrize("extra_kind", ["none", "tensor", "indexed"])
+def test_steps_pack_the_unroll_with_the_same_q_values_and_gradients(extra_kind):
+    """With `steps` the agent runs fc1, the GRU and fc2 on the needed slots only; the Q-values there and the
+    gradient of a loss on them (every parameter, the extra's table) equal the full grid's to float rounding, and
+    q is zero past each episode's steps."""
+    from trama_cli.nets.agent import IndexedExtra
+    from trama_cli.nets.gru_sequence import kernel_available
+
+    torch.manual_seed(3)
+    b, t, a, f, e = 4, 9, 3, 6, 2
+    agent = RNNAgent(input_dim=f + (e if extra_kind != "none" else 0), n_actions=5, hidden_dim=8)
+    x, h0 = torch.randn(b, t, a, f), torch.randn(b, a, 8)
+    table = torch.randn(3, e, requires_grad=True)
+    index = torch.randint(0, 3, (b, t, a))
+    extra = {"none": None, "tensor": table[index], "indexed": IndexedExtra(table, index)}[extra_kind]
+    steps = torch.tensor([9, 6, 6, 2])
+    needed = (torch.arange(t)[None, :] < steps[:, None])[..., None, None].float()  # [B, T, 1, 1]
+    weights = torch.linspace(-1.0, 1.0, 5)
+    params = [*agent.parameters(), table]
+
+    def q_and_grads(kernel, s):
+        full_extra = extra if extra_kind != "tensor" else table[index]  # a fresh graph for each call
+        q, _ = agent.unroll(x, h0, kernel, full_extra, s)
+        loss = ((q * needed * weights) ** 2).sum()
+        grads = torch.autograd.grad(loss, params, allow_unused=True)
+        return q, [torch.zeros_like(p) if g is None else g for p, g in zip(params, grads, strict=True)]
+
+    q_ref, grads_ref = q_and_grads("aten", None)
+    for kernel in ("aten", "cpp") if kernel_available() else ("aten",):
+        q, grads = q_and_grads(kernel, steps)
+        torch.testing.assert_close(q * needed, q_ref * needed, rtol=1e-5, atol=1e-5)
+        assert float((q.detach() * (1 - needed)).abs().max()) == 0.0
+        for g, g_ref in zip(grads, grads_ref, strict=True):
+            assert float((g - g_ref).abs().max() / g_ref.abs().max().clamp(min=1e-6)) < 1e-5
+
+
 def test_agent_inputs_layout():
     obs = torch.arange(2 * 3 * 2, dtype=torch.float).view(2, 3, 2)  # [B=2, A=3, F=2]
     last = torch.tensor([[-1, 0, 2], [1, 1, 1]])

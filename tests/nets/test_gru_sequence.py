@@ -155,3 +155,49 @@ def test_loading_the_kernel_leaves_the_processs_float_mode_alone():
     kernel_available()
     tiny = torch.tensor([1e-40], dtype=torch.float32)
     assert float(tiny * 0.5) > 0.0
+
+
+@needs_kernel
+@pytest.mark.parametrize("steps", [[9, 9, 6, 6, 1, 1, 0], [5, 5, 5], [3, 0, 0]], ids=["mixed", "equal", "one-row"])
+def test_packed_kernel_matches_torch_gru_on_every_packed_slot_with_gradients(steps):
+    """The packed kernel reads and writes only the slots inside each row's steps; its outputs there, and every
+    gradient of a loss on them (inputs, h0, weights), are those of torch's GRU over the full grid."""
+    from trama_cli.nets.gru_sequence import SlotPacking, gru_unroll_packed
+
+    torch.manual_seed(5)
+    t, n, i, h = 9, len(steps), 5, 8
+    rnn = nn.GRU(i, h)
+    packing = SlotPacking(torch.tensor(steps), t)
+    assert packing.time_major.numel() == sum(steps)
+    x_packed = torch.randn(sum(steps), i, requires_grad=True)
+    h0 = torch.randn(n, h, requires_grad=True)
+    w_out = torch.linspace(-1.0, 1.0, h)
+    out_c = gru_unroll_packed(rnn, x_packed, h0, packing, "cpp")
+    grads_c = torch.autograd.grad((out_c * w_out).pow(2).sum(), [x_packed, h0, *rnn.parameters()])
+    out_full, _ = gru_unroll(rnn, packing.unpack(x_packed), h0, "aten")
+    out_a = packing.pack(out_full)
+    grads_a = torch.autograd.grad((out_a * w_out).pow(2).sum(), [x_packed, h0, *rnn.parameters()])
+    torch.testing.assert_close(out_c, out_a, rtol=1e-5, atol=1e-5)
+    for name, g_c, g_a in zip(["x", "h0", "w_ih", "w_hh", "b_ih", "b_hh"], grads_c, grads_a, strict=True):
+        scale = g_a.abs().max().clamp(min=1.0)
+        assert float((g_c - g_a).abs().max() / scale) < 1e-5, name
+    with torch.no_grad():
+        torch.testing.assert_close(gru_unroll_packed(rnn, x_packed, h0, packing, "cpp"), out_c.detach())
+
+
+def test_slot_packing_orders_slots_time_major_and_maps_them_to_the_batch_layout():
+    """Rows are episode-major (episode * A + agent); slot (t, row) packs in time-major order, and the batch-major
+    index points at the same (episode, step, agent) of a [B, T, A] layout."""
+    from trama_cli.nets.gru_sequence import SlotPacking
+
+    steps = torch.tensor([3, 3, 1, 1])  # 2 episodes x 2 agents: episode 0 runs 3 steps, episode 1 one
+    packing = SlotPacking(steps, 3)
+    assert packing.active.tolist() == [4, 2, 2]
+    assert packing.time_major.tolist() == [0, 1, 2, 3, 4, 5, 8, 9]
+    # (t=0: rows 0-3) (t=1: rows 0, 1) (t=2: rows 0, 1) in a [B=2, T=3, A=2] layout: (b*T + t)*A + agent
+    assert packing.batch_major(2).tolist() == [0, 1, 6, 7, 2, 3, 4, 5]
+    grid = torch.arange(12.0).view(3, 4, 1)
+    torch.testing.assert_close(packing.pack(grid).squeeze(1), torch.tensor([0.0, 1, 2, 3, 4, 5, 8, 9]))
+    back = packing.unpack(packing.pack(grid))
+    assert back[1, 2:].abs().sum() == 0 and back[2, 2:].abs().sum() == 0  # slots not computed are zero
+    torch.testing.assert_close(back[0], grid[0])

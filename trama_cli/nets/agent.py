@@ -15,7 +15,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from trama_cli.nets.gru_sequence import gru_unroll
+from trama_cli.nets.gru_sequence import SlotPacking, gru_unroll, gru_unroll_packed
 from trama_cli.nets.shapes import check_shapes
 
 
@@ -94,12 +94,32 @@ class RNNAgent(nn.Module):
             raise ValueError(f"RNNAgent: inputs has shape {tuple(inputs.shape)}, expected [B, T, A, F]")
         b, t, a, _ = inputs.shape
         self._check(inputs, h0, extra, steps)
+        if steps is not None and inputs.device.type == "cpu":  # elsewhere finding the slots would cost a sync
+            return self._unroll_packed(inputs, h0, kernel, extra, steps)
         # fc1 first (64 < F features to move), then [B, T, A, H] -> [T, B*A, H]: one GRU call for all sequences.
         x = F.relu(self._fc1(inputs, extra)).transpose(0, 1).reshape(t, b * a, self.hidden_dim)
         row_steps = None if steps is None else steps.repeat_interleave(a)  # rows are episode-major: b * A + agent
         out, h_t = gru_unroll(self.rnn, x, h0.reshape(b * a, self.hidden_dim), kernel, row_steps)  # [T, B*A, H]
         q = self.fc2(out).view(t, b, a, self.n_actions).transpose(0, 1)
         return q, h_t.reshape(b, a, self.hidden_dim)
+
+    def _unroll_packed(
+        self, inputs: torch.Tensor, h0: torch.Tensor, kernel: str, extra: Extra, steps: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """`unroll` with `steps`: fc1, the GRU's input projection and fc2 run on the needed slots only (the
+        same maths per slot; q is zero past each episode's steps, h_T is zeros)."""
+        b, t, a, f = inputs.shape
+        packing = SlotPacking(steps.repeat_interleave(a), t)  # rows are episode-major: b * A + agent
+        src = packing.batch_major(a)
+        rows = inputs.reshape(b * t * a, f).index_select(0, src)  # [P, F]
+        if isinstance(extra, torch.Tensor):
+            extra = extra.reshape(b * t * a, -1).index_select(0, src)
+        elif isinstance(extra, IndexedExtra):
+            extra = IndexedExtra(extra.table, extra.index.reshape(-1).index_select(0, src))
+        x = F.relu(self._fc1(rows, extra))  # [P, H]
+        out = gru_unroll_packed(self.rnn, x, h0.reshape(b * a, self.hidden_dim), packing, kernel)
+        q = packing.unpack(self.fc2(out)).view(t, b, a, self.n_actions).transpose(0, 1)
+        return q, h0.new_zeros(b, a, self.hidden_dim)
 
     def _check(self, inputs: torch.Tensor, h: torch.Tensor, extra: Extra, steps: torch.Tensor | None) -> None:
         """Shapes of an unroll's arguments: inputs [B, T, A, F], h [B, A, H], the extra's E = input_dim - F."""

@@ -184,14 +184,129 @@ std::vector<at::Tensor> gru_backward(const at::Tensor& d_hs_in, const at::Tensor
   return {d_gi, dh, d_w_hh, d_b_ih, d_b_hh};
 }
 
+
+// Step offsets of a packed layout: step t's rows are packed rows [off[t], off[t] + rows[t]); returns P.
+int64_t packed_offsets(const std::vector<int64_t>& rows, std::vector<int64_t>& off) {
+  off.assign(rows.size(), 0);
+  int64_t p = 0;
+  for (size_t t = 0; t < rows.size(); ++t) {
+    off[t] = p;
+    p += rows[t];
+  }
+  return p;
+}
+
+// The forward above on a packed layout: only the rows each step computes are stored, step after step
+// (active [T] non-increasing, as above). gi [P, 3H] -> (hs [P, H]: each computed row's new state, saved
+// [P, 4H]). A row's state at step t > 0 is its output of step t - 1, which exists since the counts never grow;
+// so neither padded inputs nor padded outputs are ever built, read or copied.
+std::vector<at::Tensor> gru_forward_packed(const at::Tensor& gi_in, const at::Tensor& h0_in, const at::Tensor& w_hh,
+                                           const at::Tensor& b_ih, const at::Tensor& b_hh, bool save,
+                                           const at::Tensor& active) {
+  TORCH_CHECK(gi_in.dim() == 2 && h0_in.dim() == 2, "gru_forward_packed: gi [P, 3H], h0 [N, H]");
+  TORCH_CHECK(gi_in.scalar_type() == at::kFloat && h0_in.scalar_type() == at::kFloat, "gru_forward_packed: float32 only");
+  const at::Tensor gi = gi_in.contiguous(), h0 = h0_in.contiguous();
+  const int64_t N = h0.size(0), H = h0.size(1), T = active.numel();
+  const std::vector<int64_t> rows = step_rows(active, T, N);
+  std::vector<int64_t> off;
+  const int64_t P = packed_offsets(rows, off);
+  TORCH_CHECK(gi.size(0) == P && gi.size(1) == 3 * H && b_ih.numel() == 3 * H && b_hh.numel() == 3 * H,
+              "gru_forward_packed: shape mismatch");
+  at::Tensor hs = at::empty({P, H}, gi.options());
+  at::Tensor saved = save ? at::empty({P, 4 * H}, gi.options()) : at::empty({0}, gi.options());
+  at::Tensor gh = at::empty({N, 3 * H}, gi.options());
+  const at::Tensor w_t = w_hh.t();
+  const at::Tensor bias_i = b_ih.contiguous(), bias_h = b_hh.contiguous();
+  const float* e_p = bias_i.data_ptr<float>();
+  const float* c_p = bias_h.data_ptr<float>();
+  float* hs_p = hs.data_ptr<float>();
+  const float* gi_p = gi.data_ptr<float>();
+  float* sv_p = save ? saved.data_ptr<float>() : nullptr;
+  for (int64_t t = 0; t < T; ++t) {
+    const int64_t n = rows[t];
+    if (n == 0) break;  // counts never grow again
+    const at::Tensor prev = t == 0 ? h0.narrow(0, 0, n) : hs.narrow(0, off[t - 1], n);
+    at::Tensor gh_n = gh.narrow(0, 0, n);
+    at::mm_out(gh_n, prev, w_t);
+    const float* gh_p = gh.data_ptr<float>();
+    const float* prev_p = prev.data_ptr<float>();
+    const int64_t o = off[t];
+    at::parallel_for(0, n, 16, [&](int64_t begin, int64_t end) {
+      for (int64_t i = begin; i < end; ++i) {
+        const float* a = gi_p + (o + i) * 3 * H;
+        if (sv_p) {
+          forward_row<true>(a, e_p, gh_p + i * 3 * H, c_p, prev_p + i * H, hs_p + (o + i) * H, sv_p + (o + i) * 4 * H, H);
+        } else {
+          forward_row<false>(a, e_p, gh_p + i * 3 * H, c_p, prev_p + i * H, hs_p + (o + i) * H, nullptr, H);
+        }
+      }
+    });
+  }
+  return {hs, saved};
+}
+
+// Gradients of the packed forward. d_hs [P, H]: loss gradient w.r.t. each packed output. Returns (d_gi [P, 3H],
+// d_h0 [N, H], d_w_hh [3H, H], d_b_ih [3H], d_b_hh [3H]).
+std::vector<at::Tensor> gru_backward_packed(const at::Tensor& d_hs_in, const at::Tensor& hs, const at::Tensor& h0_in,
+                                            const at::Tensor& saved, const at::Tensor& w_hh, const at::Tensor& active) {
+  const at::Tensor d_hs = d_hs_in.contiguous(), h0 = h0_in.contiguous();
+  const int64_t N = h0.size(0), H = h0.size(1), T = active.numel();
+  const std::vector<int64_t> rows = step_rows(active, T, N);
+  std::vector<int64_t> off;
+  const int64_t P = packed_offsets(rows, off);
+  TORCH_CHECK(d_hs.size(0) == P && hs.size(0) == P && saved.size(0) == P, "gru_backward_packed: shape mismatch");
+  at::Tensor d_gi = at::empty({P, 3 * H}, d_hs.options());
+  at::Tensor d_gh_n = at::empty({P, H}, d_hs.options());
+  at::Tensor d_gh_t = at::empty({N, 3 * H}, d_hs.options());
+  // dh: gradient w.r.t. a row's state from later steps. A row that a later step does not compute has none, and
+  // since counts only shrink over time, no later step ever wrote to it: zero from the start is all it needs.
+  at::Tensor dh = at::zeros({N, H}, d_hs.options());
+  at::Tensor direct = at::empty({N, H}, d_hs.options());
+  // Each packed row's input state, for the weight gradient (one matmul over all P rows at the end).
+  at::Tensor h_prev = at::empty({P, H}, d_hs.options());
+  const float* g_out = d_hs.data_ptr<float>();
+  const float* sv = saved.data_ptr<float>();
+  float* dgi_p = d_gi.data_ptr<float>();
+  float* dghn_p = d_gh_n.data_ptr<float>();
+  float* dght_p = d_gh_t.data_ptr<float>();
+  for (int64_t t = T - 1; t >= 0; --t) {
+    const int64_t n = rows[t];
+    if (n == 0) continue;
+    const int64_t o = off[t];
+    at::Tensor prev_rows = h_prev.narrow(0, o, n);
+    prev_rows.copy_(t == 0 ? h0.narrow(0, 0, n) : hs.narrow(0, off[t - 1], n));
+    const float* prev_p = prev_rows.data_ptr<float>();
+    const float* dh_p = dh.data_ptr<float>();
+    float* direct_p = direct.data_ptr<float>();
+    at::parallel_for(0, n, 16, [&](int64_t begin, int64_t end) {
+      for (int64_t i = begin; i < end; ++i) {
+        backward_row(sv + (o + i) * 4 * H, prev_p + i * H, g_out + (o + i) * H, dh_p + i * H, dgi_p + (o + i) * 3 * H,
+                     dght_p + i * 3 * H, dghn_p + (o + i) * H, direct_p + i * H, H);
+      }
+    });
+    at::Tensor dh_n = dh.narrow(0, 0, n);
+    at::addmm_out(dh_n, direct.narrow(0, 0, n), d_gh_t.narrow(0, 0, n), w_hh);
+  }
+  const at::Tensor rz = d_gi.narrow(1, 0, 2 * H);  // strided rows: BLAS reads them in place
+  at::Tensor d_w_hh = at::cat({at::mm(rz.t(), h_prev), at::mm(d_gh_n.t(), h_prev)}, 0);
+  const at::Tensor rz_sum = rz.sum(0);
+  at::Tensor d_b_ih = at::cat({rz_sum, d_gi.narrow(1, 2 * H, H).sum(0)}, 0);
+  at::Tensor d_b_hh = at::cat({rz_sum, d_gh_n.sum(0)}, 0);
+  return {d_gi, dh, d_w_hh, d_b_ih, d_b_hh};
+}
+
 }  // namespace
 
 TORCH_LIBRARY(trama_gru, m) {
   m.def("forward(Tensor gi, Tensor h0, Tensor w_hh, Tensor b_ih, Tensor b_hh, bool save, Tensor active) -> Tensor[]");
   m.def("backward(Tensor d_hs, Tensor hs, Tensor saved, Tensor w_hh, Tensor active) -> Tensor[]");
+  m.def("forward_packed(Tensor gi, Tensor h0, Tensor w_hh, Tensor b_ih, Tensor b_hh, bool save, Tensor active) -> Tensor[]");
+  m.def("backward_packed(Tensor d_hs, Tensor hs, Tensor h0, Tensor saved, Tensor w_hh, Tensor active) -> Tensor[]");
 }
 
 TORCH_LIBRARY_IMPL(trama_gru, CPU, m) {
   m.impl("forward", &gru_forward);
   m.impl("backward", &gru_backward);
+  m.impl("forward_packed", &gru_forward_packed);
+  m.impl("backward_packed", &gru_backward_packed);
 }

@@ -114,6 +114,20 @@ class _GRUSequence(torch.autograd.Function):
         return d_gi, d_h0, d_w_hh, d_b_ih, d_b_hh, None
 
 
+class _GRUPacked(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, gi, h0, w_hh, b_ih, b_hh, active):  # noqa: ANN001, ANN205
+        hs, saved = torch.ops.trama_gru.forward_packed(gi, h0, w_hh, b_ih, b_hh, True, active)
+        ctx.save_for_backward(hs, h0, saved, w_hh, active)
+        return hs
+
+    @staticmethod
+    def backward(ctx, d_hs):  # noqa: ANN001, ANN205
+        hs, h0, saved, w_hh, active = ctx.saved_tensors
+        d_gi, d_h0, d_w_hh, d_b_ih, d_b_hh = torch.ops.trama_gru.backward_packed(d_hs, hs, h0, saved, w_hh, active)
+        return d_gi, d_h0, d_w_hh, d_b_ih, d_b_hh, None
+
+
 def resolved_kernel(kernel: str) -> str:
     """What a float32 CPU unroll under `kernel` runs: "cpp" or "aten" (builds the kernel now unless "aten")."""
     if kernel not in GRU_KERNELS:
@@ -157,6 +171,54 @@ def active_rows(steps: torch.Tensor, t: int) -> torch.Tensor:
     if n == 0:
         return steps.new_zeros(t)
     return (running * torch.arange(1, n + 1, device=steps.device)).amax(dim=1)
+
+
+class SlotPacking:
+    """The slots of a time-major [T, N] grid that an unroll computes: at step t the first `active[t]` rows
+    (`active_rows`), in time-major order, P of them. Layers that act slot by slot (an agent's fc1 before the
+    GRU, its output layer after) then run on [P, .] rows instead of [T * N, .]: with episodes sorted longest
+    first, the learner's batches are about a quarter padding, which these layers would otherwise compute.
+
+    `time_major` [P]: flat indices into T * N; `batch_major(a)` the same slots in a [N / a, T, a] layout
+    (episode, step, agent: how inputs are stored), so inputs are gathered once, never transposed whole."""
+
+    def __init__(self, steps: torch.Tensor, t: int) -> None:
+        n = steps.shape[0]
+        self.t, self.n = t, n
+        self.active = active_rows(steps.long().cpu(), t)  # [T]
+        inside = torch.arange(n, device="cpu")[None, :] < self.active[:, None]  # [T, N]: a prefix of rows at each step
+        self.time_major = inside.reshape(-1).nonzero().squeeze(1).to(steps.device)  # [P]
+
+    def batch_major(self, agents: int) -> torch.Tensor:
+        """[P] flat indices into a [N / agents, T, agents] layout of the same slots."""
+        step, row = self.time_major // self.n, self.time_major % self.n
+        return ((row // agents) * self.t + step) * agents + row % agents
+
+    def unpack(self, packed: torch.Tensor) -> torch.Tensor:
+        """[P, F] -> [T, N, F], zero at the slots not computed (so no stale value reaches a masked sum)."""
+        full = packed.new_zeros(self.t * self.n, packed.shape[-1])
+        return full.index_copy(0, self.time_major, packed).view(self.t, self.n, -1)
+
+    def pack(self, full: torch.Tensor) -> torch.Tensor:
+        """[T, N, F] -> [P, F]."""
+        return full.reshape(self.t * self.n, -1).index_select(0, self.time_major)
+
+
+def gru_unroll_packed(
+    rnn: nn.GRU, x: torch.Tensor, h0: torch.Tensor, packing: SlotPacking, kernel: str = "auto"
+) -> torch.Tensor:
+    """`gru_unroll` on packed inputs x [P, I] (the slots of `packing`) -> packed outputs [P, H]. The compiled
+    kernel (its packed variant) reads and writes only those P rows, step after step; ATen's GRU gets them
+    scattered onto a zero grid."""
+    if not _use_kernel(rnn, x, kernel):
+        out, _ = gru_unroll(rnn, packing.unpack(x), h0, "aten")
+        return packing.pack(out)
+    gi = F.linear(x, rnn.weight_ih_l0)  # [P, 3H]
+    params = (rnn.weight_hh_l0, rnn.bias_ih_l0, rnn.bias_hh_l0)
+    if torch.is_grad_enabled() and any(t.requires_grad for t in (gi, h0, *params)):
+        return _GRUPacked.apply(gi, h0.contiguous(), *params, packing.active)
+    hs, _ = torch.ops.trama_gru.forward_packed(gi, h0.contiguous(), *params, False, packing.active)
+    return hs
 
 
 def gru_unroll(
