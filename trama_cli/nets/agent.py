@@ -88,7 +88,8 @@ class RNNAgent(nn.Module):
         """inputs [B, T, A, F], h0 [B, A, H] -> (q [B, T, A, n_actions], h_T [B, A, H]); `kernel`: see
         nets/gru_sequence.py. `extra`: the method's input after F (a tensor [B, T, A, E] or an IndexedExtra),
         or None when `inputs` already hold all input_dim features. `steps` [B]: how many leading steps of
-        each episode are needed (q past them, and h_T, are then unspecified; episodes longest first skip
+        each episode are needed (on the CPU the unroll then runs on those slots only: q past them is zero and
+        h_T zeros; elsewhere q past them and h_T are unspecified; episodes longest first skip
         the most work)."""
         if inputs.dim() != 4:
             raise ValueError(f"RNNAgent: inputs has shape {tuple(inputs.shape)}, expected [B, T, A, F]")
@@ -108,17 +109,15 @@ class RNNAgent(nn.Module):
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """`unroll` with `steps`: fc1, the GRU's input projection and fc2 run on the needed slots only (the
         same maths per slot; q is zero past each episode's steps, h_T is zeros)."""
-        b, t, a, f = inputs.shape
-        packing = SlotPacking(steps.repeat_interleave(a), t)  # rows are episode-major: b * A + agent
-        src = packing.batch_major(a)
-        rows = inputs.reshape(b * t * a, f).index_select(0, src)  # [P, F]
+        b, t, a, _ = inputs.shape
+        packing = SlotPacking.episodes(steps, t, a)
         if isinstance(extra, torch.Tensor):
-            extra = extra.reshape(b * t * a, -1).index_select(0, src)
+            extra = packing.take(extra)
         elif isinstance(extra, IndexedExtra):
-            extra = IndexedExtra(extra.table, extra.index.reshape(-1).index_select(0, src))
-        x = F.relu(self._fc1(rows, extra))  # [P, H]
+            extra = IndexedExtra(extra.table, packing.take(extra.index))
+        x = F.relu(self._fc1(packing.take(inputs), extra))  # [P, H]
         out = gru_unroll_packed(self.rnn, x, h0.reshape(b * a, self.hidden_dim), packing, kernel)
-        q = packing.unpack(self.fc2(out)).view(t, b, a, self.n_actions).transpose(0, 1)
+        q = packing.put(self.fc2(out))
         return q, h0.new_zeros(b, a, self.hidden_dim)
 
     def _check(self, inputs: torch.Tensor, h: torch.Tensor, extra: Extra, steps: torch.Tensor | None) -> None:

@@ -184,15 +184,31 @@ class SlotPacking:
 
     def __init__(self, steps: torch.Tensor, t: int) -> None:
         n = steps.shape[0]
-        self.t, self.n = t, n
+        self.t, self.n, self.agents = t, n, 1
         self.active = active_rows(steps.long().cpu(), t)  # [T]
         inside = torch.arange(n, device="cpu")[None, :] < self.active[:, None]  # [T, N]: a prefix of rows at each step
         self.time_major = inside.reshape(-1).nonzero().squeeze(1).to(steps.device)  # [P]
+
+    @classmethod
+    def episodes(cls, steps: torch.Tensor, t: int, agents: int) -> SlotPacking:
+        """The slots of B episodes x `agents` rows each (row = episode * agents + agent), `steps` [B] per episode."""
+        packing = cls(steps.repeat_interleave(agents), t)
+        packing.agents = agents
+        return packing
 
     def batch_major(self, agents: int) -> torch.Tensor:
         """[P] flat indices into a [N / agents, T, agents] layout of the same slots."""
         step, row = self.time_major // self.n, self.time_major % self.n
         return ((row // agents) * self.t + step) * agents + row % agents
+
+    def take(self, x: torch.Tensor) -> torch.Tensor:
+        """Episode-major x [B, T, A, ...] (as `episodes` counts them) -> its packed slots [P, ...]."""
+        b, t, a = x.shape[:3]
+        return x.reshape(b * t * a, *x.shape[3:]).index_select(0, self.batch_major(a))
+
+    def put(self, packed: torch.Tensor) -> torch.Tensor:
+        """[P, F] -> episode-major [B, T, A, F], zero at the slots not computed."""
+        return self.unpack(packed).view(self.t, self.n // self.agents, self.agents, -1).transpose(0, 1)
 
     def unpack(self, packed: torch.Tensor) -> torch.Tensor:
         """[P, F] -> [T, N, F], zero at the slots not computed (so no stale value reaches a masked sum)."""
