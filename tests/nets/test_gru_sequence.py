@@ -201,3 +201,14 @@ def test_slot_packing_orders_slots_time_major_and_maps_them_to_the_batch_layout(
     back = packing.unpack(packing.pack(grid))
     assert back[1, 2:].abs().sum() == 0 and back[2, 2:].abs().sum() == 0  # slots not computed are zero
     torch.testing.assert_close(back[0], grid[0])
+
+
+def test_kernels_from_different_sources_build_into_different_folders(tmp_path, monkeypatch):
+    """Two checkouts with different kernel sources (a benchmark's reference worktree and HEAD) keep one cached
+    build each; the same source always finds its own."""
+    build = gru_sequence._build_dir(str(tmp_path), "AVX2")
+    other = tmp_path / "gru_kernel.cpp"
+    other.write_text(gru_sequence._SOURCE.read_text() + "\n// changed\n")
+    monkeypatch.setattr(gru_sequence, "_SOURCE", other)
+    changed = gru_sequence._build_dir(str(tmp_path), "AVX2")
+    assert changed != build and changed == gru_sequence._build_dir(str(tmp_path), "AVX2")

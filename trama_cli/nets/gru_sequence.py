@@ -17,6 +17,7 @@ error), "aten" (always `nn.GRU`).
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import logging
 import os
 import sys
@@ -82,11 +83,14 @@ def build_root() -> str:
 
 
 def _build_dir(root: str, simd: str) -> Path:
-    """One build folder per Python and torch version (the binary links against torch's ABI) and SIMD level (a
-    cache shared by machines with different CPUs must not hand an AVX-512 binary to one without). A lock left
+    """One build folder per Python and torch version (the binary links against torch's ABI), SIMD level (a
+    cache shared by machines with different CPUs must not hand an AVX-512 binary to one without) and kernel source. A lock left
     by a build that was killed would make every later run wait forever (torch's loader waits for it to go), so
     a lock older than any real build is removed."""
-    tag = f"py{sys.version_info.major}{sys.version_info.minor}_torch{torch.__version__.replace('+', '_')}_{simd.lower()}"
+    # By source: checkouts with different kernels (a benchmark's reference worktree) keep one build each
+    # instead of rebuilding over one another at every switch.
+    source = hashlib.sha256(_SOURCE.read_bytes()).hexdigest()[:10]
+    tag = f"py{sys.version_info.major}{sys.version_info.minor}_torch{torch.__version__.replace('+', '_')}_{simd.lower()}_{source}"
     build = Path(root) / f"trama_gru_kernel_{tag}"
     build.mkdir(parents=True, exist_ok=True)
     lock = build / "lock"
