@@ -39,6 +39,7 @@ import statistics
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 
@@ -180,9 +181,9 @@ def bench_gru(repeats: int, t: int = 101, n: int = 160, h: int = 64, device: str
 
 def bench_padding(repeats: int, t: int = 100) -> None:
     """A QPLEX update on a batch filled like real ones (lengths 30-100, ~61% of slots real, longest first as
-    sampled): the GRU unrolls skipping each episode's padding (the default) vs computing every slot. Interleaved,
-    medians, one learner; the skip is switched off by withholding the agent's `steps`."""
-    import trama_cli.nets.agent as agent_module
+    sampled), three ways, interleaved, medians, one learner: `packed` (the default: fc1, the GRU and fc2 on the
+    episodes' own slots, nets/agent.py), `grid_skip` (the whole padded grid through fc1 and fc2, the GRU skipping
+    rows past their episode: the default before the packing) and `every_slot` (nothing skipped)."""
 
     batch = synthetic_batch(32, t, PROTOSS)
     g = torch.Generator().manual_seed(1)
@@ -192,27 +193,56 @@ def bench_padding(repeats: int, t: int = 100) -> None:
     batch.lengths, batch.filled = lengths, steps[None] < lengths[:, None]
     batch.terminated = steps[None] == (lengths - 1)[:, None]
     learner = make_learner("qplex")
-    skipping = agent_module.gru_unroll
+    fill = float(batch.filled.float().mean())
+    report_unroll_cases(f"update_qplex_b32_t{t}_fill{round(100 * fill)}", unroll_cases(learner.update, [batch], repeats))
 
-    def every_slot(rnn, x, h0, kernel="auto", steps=None):  # noqa: ANN001, ANN202
-        return skipping(rnn, x, h0, kernel, None)
 
-    times: dict[str, list[float]] = {"skip_padding": [], "every_slot": []}
+def unroll_cases(update: Callable[[Episodes], object], batches: list[Episodes], repeats: int) -> dict[str, float]:
+    """Median ms of `update` per batch under each way of unrolling the agent (`bench_padding`), interleaved
+    batch by batch; the batches are cycled."""
+    from trama_cli.nets.agent import RNNAgent
+
+    packed = RNNAgent.unroll
+    cases = {
+        "packed": packed,
+        "grid_skip": lambda self, x, h0, kernel="auto", extra=None, steps=None: self._unroll_grid(x, h0, kernel, extra, steps),
+        "every_slot": lambda self, x, h0, kernel="auto", extra=None, steps=None: self._unroll_grid(x, h0, kernel, extra, None),
+    }
+    times: dict[str, list[float]] = {case: [] for case in cases}
     try:
         for i in range(repeats + 2):
-            for case, unroll in (("skip_padding", skipping), ("every_slot", every_slot)):
-                agent_module.gru_unroll = unroll
+            for case, unroll in cases.items():
+                RNNAgent.unroll = unroll
                 t0 = time.perf_counter()
-                learner.update(batch)
+                update(batches[i % len(batches)])
                 if i >= 2:
                     times[case].append(time.perf_counter() - t0)
     finally:
-        agent_module.gru_unroll = skipping
-    fill = float(batch.filled.float().mean())
-    for case, v in times.items():
-        row(f"update_qplex_b32_t{t}_fill{round(100 * fill)}_{case}", "ms_per_update", 1000 * statistics.median(v), "ms")
-    ratio = statistics.median(times["skip_padding"]) / statistics.median(times["every_slot"])
-    row(f"update_qplex_b32_t{t}_fill{round(100 * fill)}", "ratio_skip_vs_every_slot", ratio, "x")
+        RNNAgent.unroll = packed
+    return {case: 1000 * statistics.median(v) for case, v in times.items()}
+
+
+def report_unroll_cases(case: str, ms: dict[str, float]) -> None:
+    for name, value in ms.items():
+        row(f"{case}_{name}", "ms_per_update", value, "ms")
+    row(case, "speedup_packed_vs_grid_skip", ms["grid_skip"] / ms["packed"], "x")
+    row(case, "speedup_packed_vs_every_slot", ms["every_slot"] / ms["packed"], "x")
+
+
+def bench_padding_real(repeats: int) -> None:
+    """`bench_padding` on real batches: QPLEX's update on batches of 32 sampled from 128 surcomb4 episodes
+    (random actions, as early in training; later episodes vary more in length, so more is padding)."""
+    from trama_cli.learn.build import build, default_env_factory
+    from trama_cli.learn.experiment import resolve_new_config
+    from trama_cli.learn.runner import run_episodes
+
+    c = build(resolve_new_config("surcomb4", "qplex", 0, 1_000_000, 32, []), default_env_factory("sim", "cpu"))
+    for _ in range(4):
+        episodes, _ = run_episodes(c.env, c.agent, c.method, epsilon=1.0, test=False, generator=c.explore_gen)
+        c.buffer.insert(episodes)
+    batches = [c.buffer.sample(32, c.sample_gen) for _ in range(8)]
+    fill = statistics.mean(float(b.filled.float().mean()) for b in batches)
+    report_unroll_cases(f"update_qplex_surcomb4_b32_fill{round(100 * fill)}", unroll_cases(c.learner.update, batches, repeats))
 
 
 def bench_buffer() -> None:
@@ -412,6 +442,7 @@ def main(argv: list[str] | None = None) -> None:
     bench_gru(args.repeats, device=device)
     if on_cpu:  # the padding skip is the compiled CPU kernel's
         bench_padding(args.repeats)
+        bench_padding_real(args.repeats)
     if not args.skip_trama:
         bench_trama(args.trama_updates, device)
     from trama_cli.methods import method_names

@@ -194,3 +194,49 @@ def test_a_run_trains_the_sweeps_own_code_whatever_the_working_directory(tmp_pat
     text = log.read_text()
     assert "IMPOSTOR" not in text
     assert "--t-max" in text
+
+
+class _OneShotEngine:
+    """Runs nothing: each started run 'ends' at once with the exit code the test names."""
+
+    name = "fake"
+
+    def __init__(self, codes: dict[str, int]) -> None:
+        self.codes, self.started = codes, []
+
+    def free_slots(self) -> int:
+        return 1
+
+    def start(self, key, args, log_path) -> None:  # noqa: ANN001
+        log_path.parent.mkdir(parents=True, exist_ok=True)
+        log_path.write_text("")
+        self.started.append(key)
+
+    def wait(self, timeout_s):  # noqa: ANN001, ANN201
+        ended, self.started = [(k, self.codes[k]) for k in self.started], []
+        return ended
+
+    def running(self) -> list[str]:
+        return list(self.started)
+
+    def stop(self, grace_s) -> None:  # noqa: ANN001
+        pass
+
+
+def test_a_run_stopped_from_outside_leaves_the_sweep_stopped_not_done(tmp_path):
+    """A run whose own process was signalled (exit 130, checkpoint written) is resumable, not finished: the
+    sweep exits 130 (what a lane script's `set -e` stops on) rather than 0, after which a script would go on to
+    its next sweep and leave the run behind."""
+    from trama_cli.sweep.engines import INTERRUPTED, run_sweep
+
+    runs = expand(make_grid({}, tasks="surcomb4", methods="vdn", seeds="0,1", t_max=900), tmp_path)
+    folder = SweepFolder(tmp_path / "sweeps" / "s")
+    folder.path.mkdir(parents=True)
+    folder.runs = folder.read_status()
+    folder.write_grid(tmp_path, runs, "local")
+    codes = {runs[0].key: INTERRUPTED, runs[1].key: INTERRUPTED}
+    said = []
+    assert run_sweep(runs, folder, _OneShotEngine(codes), tmp_path, threads=1, say=said.append) == INTERRUPTED
+    assert folder.runs[runs[0].key].state == "interrupted"
+    codes[runs[1].key] = 1  # a failure outranks it: exit 1 (retry, then failed)
+    assert run_sweep(runs, folder, _OneShotEngine(codes), tmp_path, threads=1, say=said.append) == 1

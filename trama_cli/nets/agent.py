@@ -97,6 +97,13 @@ class RNNAgent(nn.Module):
         self._check(inputs, h0, extra, steps)
         if steps is not None and inputs.device.type == "cpu":  # elsewhere finding the slots would cost a sync
             return self._unroll_packed(inputs, h0, kernel, extra, steps)
+        return self._unroll_grid(inputs, h0, kernel, extra, steps)
+
+    def _unroll_grid(
+        self, inputs: torch.Tensor, h0: torch.Tensor, kernel: str, extra: Extra, steps: torch.Tensor | None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """`unroll` over the whole [B, T] grid (the GRU still skips rows past their `steps`)."""
+        b, t, a, _ = inputs.shape
         # fc1 first (64 < F features to move), then [B, T, A, H] -> [T, B*A, H]: one GRU call for all sequences.
         x = F.relu(self._fc1(inputs, extra)).transpose(0, 1).reshape(t, b * a, self.hidden_dim)
         row_steps = None if steps is None else steps.repeat_interleave(a)  # rows are episode-major: b * A + agent

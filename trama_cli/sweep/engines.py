@@ -245,7 +245,8 @@ def run_sweep(
     runs: list[PlannedRun], folder: SweepFolder, engine: Engine, runs_dir: Path, *, threads: int,
     loggers: Sequence[str] = (), say: Callable[[str], None] = print, stop_grace_s: float = 300.0,
 ) -> int:
-    """Run every unfinished run of the grid; returns the exit code: 0 all done, 1 some failed, 130 stopped."""
+    """Run every unfinished run of the grid; returns the exit code: 0 all done, 1 some failed, 130 stopped
+    (this sweep, or one of its runs from outside)."""
     by_key = {r.key: r for r in runs}
     queue: deque[PlannedRun] = deque()
     for run in runs:
@@ -288,4 +289,8 @@ def run_sweep(
                 folder.set(key, "interrupted")
             return INTERRUPTED
     failed = [k for k, s in folder.runs.items() if s.state == "failed"]
-    return 1 if failed else 0
+    if failed:
+        return 1
+    # A run stopped from outside (its process signalled, not this sweep) is resumable, not done: a script that
+    # goes on to its next sweep after this one must not take it for finished.
+    return INTERRUPTED if any(s.state == "interrupted" for s in folder.runs.values()) else 0
