@@ -183,6 +183,9 @@ def test_packed_kernel_matches_torch_gru_on_every_packed_slot_with_gradients(ste
         assert float((g_c - g_a).abs().max() / scale) < 1e-5, name
     with torch.no_grad():
         torch.testing.assert_close(gru_unroll_packed(rnn, x_packed, h0, packing, "cpp"), out_c.detach())
+    # each row's state after its own steps (h0 where it has none)
+    expected = torch.stack([out_full[k - 1, row] if k > 0 else h0[row] for row, k in enumerate(steps)])
+    torch.testing.assert_close(packing.final_state(out_c, h0), expected, rtol=1e-5, atol=1e-5)
 
 
 def test_slot_packing_orders_slots_time_major_and_maps_them_to_the_batch_layout():

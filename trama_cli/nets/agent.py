@@ -89,7 +89,7 @@ class RNNAgent(nn.Module):
         nets/gru_sequence.py. `extra`: the method's input after F (a tensor [B, T, A, E] or an IndexedExtra),
         or None when `inputs` already hold all input_dim features. `steps` [B]: how many leading steps of
         each episode are needed (on the CPU the unroll then runs on those slots only: q past them is zero and
-        h_T zeros; elsewhere q past them and h_T are unspecified; episodes longest first skip
+        h_T is each episode's state after its steps; elsewhere q past them and h_T are unspecified; episodes longest first skip
         the most work)."""
         if inputs.dim() != 4:
             raise ValueError(f"RNNAgent: inputs has shape {tuple(inputs.shape)}, expected [B, T, A, F]")
@@ -115,7 +115,7 @@ class RNNAgent(nn.Module):
         self, inputs: torch.Tensor, h0: torch.Tensor, kernel: str, extra: Extra, steps: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """`unroll` with `steps`: fc1, the GRU's input projection and fc2 run on the needed slots only (the
-        same maths per slot; q is zero past each episode's steps, h_T is zeros)."""
+        same maths per slot; q is zero past each episode's steps, h_T each row's state after its own steps)."""
         b, t, a, _ = inputs.shape
         packing = SlotPacking.episodes(steps, t, a)
         if isinstance(extra, torch.Tensor):
@@ -123,9 +123,10 @@ class RNNAgent(nn.Module):
         elif isinstance(extra, IndexedExtra):
             extra = IndexedExtra(extra.table, packing.take(extra.index))
         x = F.relu(self._fc1(packing.take(inputs), extra))  # [P, H]
-        out = gru_unroll_packed(self.rnn, x, h0.reshape(b * a, self.hidden_dim), packing, kernel)
+        h0_rows = h0.reshape(b * a, self.hidden_dim)
+        out = gru_unroll_packed(self.rnn, x, h0_rows, packing, kernel)
         q = packing.put(self.fc2(out))
-        return q, h0.new_zeros(b, a, self.hidden_dim)
+        return q, packing.final_state(out, h0_rows).view(b, a, self.hidden_dim)
 
     def _check(self, inputs: torch.Tensor, h: torch.Tensor, extra: Extra, steps: torch.Tensor | None) -> None:
         """Shapes of an unroll's arguments: inputs [B, T, A, F], h [B, A, H], the extra's E = input_dim - F."""

@@ -192,6 +192,9 @@ class SlotPacking:
         self.active = active_rows(steps.long().cpu(), t)  # [T]
         inside = torch.arange(n, device="cpu")[None, :] < self.active[:, None]  # [T, N]: a prefix of rows at each step
         self.time_major = inside.reshape(-1).nonzero().squeeze(1).to(steps.device)  # [P]
+        self.steps = steps.long().cpu().clamp(max=t)
+        offsets = torch.cat([self.active.new_zeros(1), self.active.cumsum(0)[:-1]])  # [T]: step t's first packed row
+        self.last = offsets[(self.steps - 1).clamp(min=0)] + torch.arange(n)  # [N]: each row's last packed slot
 
     @classmethod
     def episodes(cls, steps: torch.Tensor, t: int, agents: int) -> SlotPacking:
@@ -213,6 +216,13 @@ class SlotPacking:
     def put(self, packed: torch.Tensor) -> torch.Tensor:
         """[P, F] -> episode-major [B, T, A, F], zero at the slots not computed."""
         return self.unpack(packed).view(self.t, self.n // self.agents, self.agents, -1).transpose(0, 1)
+
+    def final_state(self, packed: torch.Tensor, h0: torch.Tensor) -> torch.Tensor:
+        """Each row's state after its own steps, from the packed outputs [P, H] (h0 [N, H] for a row of no steps)."""
+        if packed.shape[0] == 0:
+            return h0
+        ran = (self.steps > 0).to(packed.device)[:, None]
+        return torch.where(ran, packed.index_select(0, self.last.clamp(max=packed.shape[0] - 1).to(packed.device)), h0)
 
     def unpack(self, packed: torch.Tensor) -> torch.Tensor:
         """[P, F] -> [T, N, F], zero at the slots not computed (so no stale value reaches a masked sum)."""

@@ -46,14 +46,14 @@ class ClassPredictor(nn.Module):
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Unroll over a whole batch in one GRU call: x [B, T, A, F], h0 [B, A, H] (None = zeros)
         -> logits [B, T, A, K], h_T [B, A, H]. `kernel`: see nets/gru_sequence.py; `steps` [B]: how many
-        leading steps of each episode are needed (logits past them are then zero, h_T zeros)."""
+        leading steps of each episode are needed (logits past them are then zero, h_T each episode's state after its steps)."""
         self._check(x, h0, 4)
         B, T, A, _ = x.shape
         h = x.new_zeros(B * A, self.hidden_dim) if h0 is None else h0.reshape(B * A, self.hidden_dim)
         if steps is not None and x.device.type == "cpu":  # only the episodes' own slots (nets/gru_sequence.py)
             packing = SlotPacking.episodes(steps, T, A)
             out = gru_unroll_packed(self.gru, F.relu(self.fc_in(packing.take(x))), h, packing, kernel)
-            return packing.put(self.fc_out(out)), h.new_zeros(B, A, self.hidden_dim)
+            return packing.put(self.fc_out(out)), packing.final_state(out, h).view(B, A, self.hidden_dim)
         seq = F.relu(self.fc_in(x)).transpose(0, 1).reshape(T, B * A, self.hidden_dim)  # [T, B*A, H]
         row_steps = None if steps is None else steps.repeat_interleave(A)
         out, h_T = gru_unroll(self.gru, seq, h, kernel, row_steps)  # [T, B*A, H], [B*A, H]
