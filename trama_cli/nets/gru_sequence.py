@@ -194,7 +194,7 @@ class SlotPacking:
         self.time_major = inside.reshape(-1).nonzero().squeeze(1).to(steps.device)  # [P]
         self.steps = steps.long().cpu().clamp(max=t)
         offsets = torch.cat([self.active.new_zeros(1), self.active.cumsum(0)[:-1]])  # [T]: step t's first packed row
-        self.last = offsets[(self.steps - 1).clamp(min=0)] + torch.arange(n)  # [N]: each row's last packed slot
+        self.last = offsets[(self.steps - 1).clamp(min=0)] + torch.arange(n, device="cpu")  # [N]: each row's last packed slot
 
     @classmethod
     def episodes(cls, steps: torch.Tensor, t: int, agents: int) -> SlotPacking:
