@@ -49,6 +49,20 @@ def test_an_unset_n_cl_is_the_papers_value_and_a_missing_field_its_default(tmp_p
     assert differing_fields(find_runs([root])) == []
 
 
+def test_another_methods_config_section_does_not_split_a_methods_runs(tmp_path):
+    """lagma.* means nothing to a TRAMA run (0281ae7 wrote its defaults, later commits null = auto): two TRAMA
+    runs differing only there pool; two LAGMA runs differing there do not, nor do LAGMA runs in trama.* (LAGMA
+    reads TRAMA's VQ-VAE settings)."""
+    root = tmp_path / "runs"
+    rf.write_run(root, method="trama", seed=1, n_cl=4, run_id="a", config={"lagma": {"n_codes": 256}})
+    rf.write_run(root, method="trama", seed=2, n_cl=4, run_id="b", config={"lagma": {"n_codes": None}})
+    assert differing_fields(find_runs([root])) == []
+    other = tmp_path / "lagma"
+    rf.write_run(other, method="lagma", seed=1, run_id="c", config={"lagma": {"n_codes": 256}, "trama": {"n_codes": 64}})
+    rf.write_run(other, method="lagma", seed=2, run_id="d", config={"lagma": {"n_codes": 64}, "trama": {"n_codes": 32}})
+    assert differing_fields(find_runs([other])) == ["trama.n_codes", "lagma.n_codes"]
+
+
 def test_duplicate_seeds_warn_and_the_curve_says_what_it_pools(tmp_path):
     root = tmp_path / "runs"
     for run_id in ("x", "y", "z"):

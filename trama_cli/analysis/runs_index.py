@@ -149,6 +149,18 @@ def flat_config(cfg: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
     return out
 
 
+# Config sections of one method (or two: LAGMA builds on TRAMA's VQ-VAE settings); no other method reads them,
+# so they cannot set two runs of another method apart (a trama run's lagma.* fields changed schema in 0281ae7 ->
+# 552ec3d, say, and mean nothing for it).
+SECTION_READERS = {"trama": {"trama", "lagma"}, "lagma": {"lagma"}, "emc": {"emc"}, "maser": {"maser"},
+                   "rode": {"rode"}, "ldsa": {"ldsa"}, "updet": {"updet"}, "riskq": {"riskq"}}
+
+
+def _read_by(field_name: str, method: str) -> bool:
+    section = field_name.split(".", 1)[0]
+    return section not in SECTION_READERS or method in SECTION_READERS[section] or "." not in field_name
+
+
 def _ignored(field_name: str) -> bool:
     return any(field_name == i or (i.endswith(".") and field_name.startswith(i)) for i in GROUPING_IGNORES)
 
@@ -164,6 +176,7 @@ def _settings(run: Run) -> dict[str, Any]:
     """The run's config as dotted keys; a field its config.yaml lacks (written before the field existed)
     takes today's default, so a new field splits no old group, and TRAMA's n_cl is Run.n_cl (old nulls: the task's)."""
     settings = {**_defaults(), **flat_config(run.config)}
+    settings = {k: v for k, v in settings.items() if _read_by(k, run.method)}
     if run.method == "trama":
         settings["trama.n_cl"] = run.n_cl
     return settings
