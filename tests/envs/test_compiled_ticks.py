@@ -102,5 +102,29 @@ def test_the_compile_mode_comes_from_the_option_or_the_environment(monkeypatch):
     assert compiled_ticks.compile_mode() == "step" and compiled_ticks.compile_mode("off") == "off"
     monkeypatch.setenv("TRAMA_SIM_COMPILE", "0")
     assert compiled_ticks.compile_mode() == "off"
-    with pytest.raises(ValueError, match="off, step"):
+    with pytest.raises(ValueError, match="off, step, auto"):
         compiled_ticks.compile_mode("fast")
+
+
+def test_unset_means_auto_which_compiles_the_training_env_only_where_it_pays(monkeypatch):
+    """Unset, the mode is "auto": an env on its own runs eager; the training loop compiles the training env's
+    step at B <= 64 on the CPU with >= 50k steps left, and never elsewhere (nor when told 0)."""
+    from trama_cli.config import Config
+    from trama_cli.envs import make_env
+    from trama_cli.learn.loop import compile_training_step
+
+    monkeypatch.delenv("TRAMA_SIM_COMPILE", raising=False)
+    assert compiled_ticks.compile_mode() == "auto"
+    pays = compiled_ticks.compiled_step_pays
+    assert pays("auto", 8, "cpu", 50_000) and pays("auto", 64, "cpu", 10**6)
+    assert not pays("auto", 65, "cpu", 10**6) and not pays("auto", 8, "cpu", 49_999)
+    assert not pays("auto", 8, "meta", 10**6) and not pays("off", 8, "cpu", 10**6) and not pays("step", 8, "cpu", 10**6)
+    env = make_env("surcomb4", 8, 0)
+    assert not env._whole_step.want_compiled  # on its own: eager
+    cfg = Config(task="surcomb4", batch_envs=8)
+    assert not compile_training_step(env, cfg, 20_000) and not env._whole_step.want_compiled
+    assert compile_training_step(env, cfg, 200_000) and env._whole_step.want_compiled
+    monkeypatch.setenv("TRAMA_SIM_COMPILE", "0")
+    other = make_env("surcomb4", 8, 0)
+    assert not compile_training_step(other, cfg, 200_000) and not other._whole_step.want_compiled
+    assert not compile_training_step(object(), cfg, 200_000)  # a backend without the switch

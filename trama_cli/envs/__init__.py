@@ -24,7 +24,7 @@ def make_env(task: Any, n_envs: int, seed: int, device: str | torch.device = "cp
     """B = n_envs batched episodes of `task` (a name or a Task) on `device`, seeded by `seed`.
 
     Options (backend "sim"): validate_actions (bool, default False), enemy_obs_gate ("smacv2_bug",
-    "per_row" or "none"; default: the task's), ticks_per_step (int, default 8), compiled ("off" or "step"; default: TRAMA_SIM_COMPILE, off when unset; envs/sim/compiled_ticks.py).
+    "per_row" or "none"; default: the task's), ticks_per_step (int, default 8), compiled ("off", "step" or "auto"; default: TRAMA_SIM_COMPILE, auto when unset, which an env on its own runs eager and the training loop compiles where it pays; envs/sim/compiled_ticks.py).
     Options (backend "sc2", real StarCraft II): wrapper_factory, timeout_s, reset_attempts (envs/sc2/__init__.py).
     """
     import torch

@@ -64,6 +64,20 @@ def sim_ticks_info(env: object) -> dict[str, object]:
     return {"sim_compiled": env.compiled_mode, "sim_compile_s": round(compiled_ticks.compile_seconds, 1)}
 
 
+def compile_training_step(env: object, cfg: Config, remaining_steps: int) -> bool:
+    """Under TRAMA_SIM_COMPILE's default ("auto"), compile the simulator's step for the training env where it pays
+    (compiled_ticks.compiled_step_pays); True when asked. Other backends and the test env stay as they are."""
+    if not hasattr(env, "use_compiled_step"):
+        return False
+    from trama_cli.envs.sim import compiled_ticks
+
+    mode = compiled_ticks.compile_mode()
+    if not compiled_ticks.compiled_step_pays(mode, cfg.batch_envs, env.device, remaining_steps):
+        return False
+    env.use_compiled_step()
+    return True
+
+
 def episode_metrics(stats: EpisodeStats, task_labels: list[str]) -> dict[str, float]:
     """test/... keys over a round of greedy episodes, plus the per-task variants."""
     returns, won = stats.returns.double(), stats.won.double()
@@ -181,6 +195,7 @@ def train(
     if run.config_path.read_text(encoding="utf-8") != config_to_yaml(cfg):  # config.yaml records what runs
         atomic_write_text(run.config_path, config_to_yaml(cfg))
     counters, acc = restore(c, run, env_factory, checkpoint) if resume else (Counters(), Accumulator())
+    compile_training_step(c.env, cfg, cfg.t_max - counters.t_env)
     # What ran, not only what was asked: "auto" rounds differently where the kernel could not be built.
     # Threads too: CPU matmuls may round differently with another count, and the OpenMP settings decide
     # the speed on a shared machine (trama_cli/threads.py); the device and its name likewise.

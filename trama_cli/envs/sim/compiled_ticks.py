@@ -112,23 +112,33 @@ def eager_ticks(s: SimState, st: UnitTable, p: Plan, pairs: Pairs, grid: torch.T
         live = tick(s, st, p, pairs, grid, dt, n_agents, live)
 
 
-COMPILE_MODES = ("off", "step")
+COMPILE_MODES = ("off", "step", "auto")
+# "auto": where the compile repays itself. Measured (README, "Measured"): 2.2x the eager step at B=8, 1.2x at 64,
+# slower at 512; a whole 60k-step QPLEX run 1.10x faster with ~5 s of compiling (inductor's cache warm, 30-100 s
+# cold), a 30k one even. So: the training env at B <= 64 on the CPU, in a run with >= 50k steps left; never the
+# test env (it steps a few dozen times per test round).
+AUTO_MAX_BATCH = 64
+AUTO_MIN_STEPS = 50_000
 
 
 def compile_mode(setting: str | None = None) -> str:
-    """Whether the simulator compiles its step: "off" (the default) or "step". `setting` None reads
-    TRAMA_SIM_COMPILE: unset or 0 off, 1 or step on.
-
-    Off by default because it does not pay for every run: compiling costs 10-100 s per process and env shape
-    (README, "Measured", has the speed-ups)."""
+    """Whether the simulator compiles its step: "off", "step" or "auto" (the default: the training loop
+    compiles the training env's step where it pays, `compiled_step_pays`; an env on its own runs eager).
+    `setting` None reads TRAMA_SIM_COMPILE: unset or auto, 0 off, 1 or step on."""
     raw = os.environ.get(COMPILE_ENV, "") if setting is None else setting
     value = raw.strip().lower()
-    mode = {"": "off", "0": "off", "false": "off", "no": "off", "1": "step", "true": "step", "on": "step",
+    mode = {"": "auto", "0": "off", "false": "off", "no": "off", "1": "step", "true": "step", "on": "step",
             "yes": "step"}.get(value, value)
     if mode not in COMPILE_MODES:
         raise ValueError(f"the simulator's compile mode must be one of {', '.join(COMPILE_MODES)} (or "
                          f"{COMPILE_ENV}=0/1), got {raw!r}")
     return mode
+
+
+def compiled_step_pays(mode: str, batch: int, device: torch.device | str, remaining_steps: int) -> bool:
+    """Whether the training loop should compile its training env's step under `mode` (see AUTO_*)."""
+    return (mode == "auto" and torch.device(device).type == "cpu" and batch <= AUTO_MAX_BATCH
+            and remaining_steps >= AUTO_MIN_STEPS)
 
 
 _failed: str | None = None  # why compiling failed in this process (then every env runs eager)

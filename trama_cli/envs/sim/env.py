@@ -167,6 +167,11 @@ class SimEnv:
             reward, terminated, info = advance(self, actions, self.gen, False)
         return StepResult(reward=reward, terminated=terminated, info=info)
 
+    def use_compiled_step(self) -> None:
+        """Compile the step from the next reset on (the training loop's "auto" choice, compiled_ticks.py); the
+        episodes are the eager ones bit for bit, so switching changes no result."""
+        self._whole_step.want_compiled = True
+
     @property
     def compiled_mode(self) -> str:
         """Whether the last step ran compiled (envs/sim/compiled_ticks.py): "step", or "off" (eager)."""
