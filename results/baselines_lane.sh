@@ -8,6 +8,7 @@
 # It waits while evidence_lane.sh runs (the two would share one core), then runs its grids; every sweep resumes
 # from the latest checkpoints and skips finished runs, so rerunning it after any stop is safe.
 #   RUNS (default ~/trama-runs/surcomb4_1M_baselines), TRAMA (default ~/trama-exp-baselines/.venv/bin/trama).
+#   ALONGSIDE=1: start now, beside evidence_lane.sh (both niced: interactive work still gets a core first).
 set -euo pipefail
 here="$(cd "$(dirname "$0")" && pwd)"
 runs="${RUNS:-$HOME/trama-runs/surcomb4_1M_baselines}"
@@ -16,7 +17,7 @@ trama=${TRAMA:-$HOME/trama-exp-baselines/.venv/bin/trama}
 grids=("$here/surcomb4_1000000/grids/later_baselines_seeds01.yaml" "$here/surcomb4_1000000/grids/updet_seeds01.yaml")
 for grid in "${grids[@]}"; do [ -f "$grid" ] || { echo "baselines_lane.sh: no grid $grid" >&2; exit 2; }; done
 cd "$HOME"
-while pgrep -f evidence_lane.sh > /dev/null; do sleep 300; done
+[ "${ALONGSIDE:-0}" = 1 ] || while pgrep -f evidence_lane.sh > /dev/null; do sleep 300; done
 echo "$(date -u +%FT%TZ) lane: training with $trama ($(git -C "$(dirname "$trama")/../.." rev-parse --short HEAD 2>/dev/null || echo '?'))"
 for grid in "${grids[@]}"; do
   echo "$(date -u +%FT%TZ) lane: $grid -> $runs"

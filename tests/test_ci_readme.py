@@ -25,7 +25,10 @@ def test_the_readme_holds_the_main_and_the_test_command() -> None:
                   for w in ("main", "test"))
     # The main job: a base install (no extras) under the lock, then a training run.
     assert "-c constraints.txt -e . " in main and "[" not in main and "trama train surcomb4" in main
-    assert "-c constraints.txt -e '.[dev]'" in test and test.endswith("python -m pytest")
+    assert "-c constraints.txt -e '.[dev]'" in test and test.endswith("python -m pytest -n 2 --dist loadscope")
+    # the workers come from pytest-xdist: a dev dependency, locked like the rest
+    assert "pytest-xdist" in (ROOT / "pyproject.toml").read_text()
+    assert any(line.startswith("pytest-xdist==") for line in (ROOT / "constraints.txt").read_text().splitlines())
     ci = (ROOT / ".ci" / "run").read_text()
     assert "readme_commands.py main" in ci and "readme_commands.py test" in ci
 
