@@ -43,12 +43,19 @@ class Consts:
     dt: torch.Tensor
 
 
-@functools.lru_cache(maxsize=16)
 def consts(device: torch.device, dt: float) -> Consts:
+    # Cached for the eager step; a compiled step bakes them into its graph, and dynamo warns on an lru_cache.
+    return _make_consts(device, dt) if torch.compiler.is_compiling() else _cached_consts(device, dt)
+
+
+def _make_consts(device: torch.device, dt: float) -> Consts:
     def c(v: float) -> torch.Tensor:
         return torch.tensor(v, dtype=torch.float32, device=device)
 
     return Consts(c(0.0), c(1e-6), c(1e-4), c(2.0), c(U.MIN_DAMAGE_PER_HIT), c(MAP_MAX), c(dt))
+
+
+_cached_consts = functools.lru_cache(maxsize=16)(_make_consts)
 
 
 def pairwise(pos: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
