@@ -186,22 +186,21 @@ class SlotPacking:
     `time_major` [P]: flat indices into T * N; `batch_major(a)` the same slots in a [N / a, T, a] layout
     (episode, step, agent: how inputs are stored), so inputs are gathered once, never transposed whole."""
 
-    def __init__(self, steps: torch.Tensor, t: int) -> None:
+    def __init__(self, steps: torch.Tensor, t: int, agents: int = 1) -> None:
         n = steps.shape[0]
-        self.t, self.n, self.agents = t, n, 1
+        self.t, self.n, self.agents = t, n, agents
         self.active = active_rows(steps.long().cpu(), t)  # [T]
         inside = torch.arange(n, device="cpu")[None, :] < self.active[:, None]  # [T, N]: a prefix of rows at each step
         self.time_major = inside.reshape(-1).nonzero().squeeze(1).to(steps.device)  # [P]
         self.steps = steps.long().cpu().clamp(max=t)
         offsets = torch.cat([self.active.new_zeros(1), self.active.cumsum(0)[:-1]])  # [T]: step t's first packed row
         self.last = offsets[(self.steps - 1).clamp(min=0)] + torch.arange(n, device="cpu")  # [N]: each row's last packed slot
+        self._gather = self.batch_major(agents)  # what `take` reads: built once, used by every layer's input
 
     @classmethod
     def episodes(cls, steps: torch.Tensor, t: int, agents: int) -> SlotPacking:
         """The slots of B episodes x `agents` rows each (row = episode * agents + agent), `steps` [B] per episode."""
-        packing = cls(steps.repeat_interleave(agents), t)
-        packing.agents = agents
-        return packing
+        return cls(steps.repeat_interleave(agents), t, agents)
 
     def batch_major(self, agents: int) -> torch.Tensor:
         """[P] flat indices into a [N / agents, T, agents] layout of the same slots."""
@@ -211,7 +210,8 @@ class SlotPacking:
     def take(self, x: torch.Tensor) -> torch.Tensor:
         """Episode-major x [B, T, A, ...] (as `episodes` counts them) -> its packed slots [P, ...]."""
         b, t, a = x.shape[:3]
-        return x.reshape(b * t * a, *x.shape[3:]).index_select(0, self.batch_major(a))
+        index = self._gather if a == self.agents else self.batch_major(a)
+        return x.reshape(b * t * a, *x.shape[3:]).index_select(0, index)
 
     def put(self, packed: torch.Tensor) -> torch.Tensor:
         """[P, F] -> episode-major [B, T, A, F], zero at the slots not computed."""
