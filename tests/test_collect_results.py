@@ -161,3 +161,47 @@ def test_the_evidence_collect_script_needs_a_budget_and_finds_runs_by_checkpoint
     assert res.returncode == 2 and "say the budget, 1M or 3M" in res.stderr
     res = subprocess.run(["bash", str(EVIDENCE), "1M", "--dry-run"], capture_output=True, text=True, env=base)
     assert res.returncode == 0 and "0 runs at 1M" in res.stdout  # the tiny runs stop at 300 steps
+
+
+def test_the_evidence_collect_script_writes_curves_and_the_papers_row_at_its_budget(collected, tmp_path):
+    """A finished run reaching 3M (here: a tiny qmix run whose checkpoint folder is named past 3M) is exported,
+    evaluated from its model, and tabled; the tables folder gets the learning curves and beside_paper.md with
+    the paper's numbers, all under RESULTS_DIR."""
+    runs, _, _ = collected
+    run = tmp_path / "3M" / "surcomb4" / "qmix" / "qmix_seed0"
+    shutil.copytree(runs / "surcomb4" / "qmix" / "qmix_seed0", run)
+    (checkpoint,) = (p for p in (run / "checkpoints").iterdir() if p.name.isdigit())
+    checkpoint.rename(checkpoint.with_name("3000100"))
+    info = json.loads((run / "run.json").read_text())
+    tokens = {(info["git_commit"] or "?")[:7], "dirty"} | {(s.get("git_commit") or "?")[:7] for s in info["commands"]}
+    out = tmp_path / "results"
+    base = {**env(runs, out), "RUNS_1M": str(tmp_path / "none"), "RUNS_3M": str(tmp_path / "3M"),
+            "FROZEN": " ".join(sorted(tokens))}
+    res = subprocess.run(["bash", str(EVIDENCE), "3M"], capture_output=True, text=True, env=base)
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert "1 runs at 3M" in res.stdout
+    summary = out / "runs_3M" / "surcomb4" / "qmix" / "qmix_seed0"
+    assert (summary / "model.pt").is_file() and len(list((summary / "eval").glob("ood_*.csv"))) == 6
+    tables = out / "tables_3M"
+    assert (tables / "learning_curves.png").is_file() and (tables / "ood_return.csv").is_file()
+    beside = (tables / "beside_paper.md").read_text()
+    assert beside.startswith("# Ours (simulator, 3M env steps)")
+    assert "| ood1 | " in beside and "QMIX (paper)" in beside and "2.077 ± 0.422" in beside  # the paper's QMIX, OOD #1
+
+
+def test_beside_paper_takes_the_papers_accuracy_row_at_the_budget(tmp_path):
+    sys.path.insert(0, str(SCRIPT.parent))
+    import beside_paper
+
+    rows = [{"table": "Accuracy of trajectory class prediction (t_env=3M)", "statistic": "s", "row": "surcomb4 (trama)",
+             "column": f"t_episode={t}", "mean": 0.9, "spread": 0.01, "n": 4, "best": False} for t in (0, 30)]
+    pd.DataFrame(rows).to_csv(tmp_path / "prediction_accuracy_3M.csv", index=False)
+    text = beside_paper.main(tmp_path, tables=tmp_path, budget="3M").read_text()
+    assert "(paper: SurComb4 at t_env = 3M)" in text
+    assert "| t_episode=0 | 0.900 ± 0.010 (n=4) | 0.908 ± 0.063 |" in text  # the paper's 3M row, not its 1M one
+    assert "| t_episode=30 | 0.900 ± 0.010 (n=4) | 0.947 ± 0.022 |" in text
+    with pytest.raises(ValueError, match="1M, 3M"):
+        beside_paper.main(tmp_path, tables=tmp_path, budget="5M")
+    bad = subprocess.run([sys.executable, str(SCRIPT.parent / "beside_paper.py"), str(tmp_path), "--budget", "5M"],
+                         capture_output=True, text=True)
+    assert bad.returncode == 2 and "--budget must be one of 1M, 3M" in bad.stderr

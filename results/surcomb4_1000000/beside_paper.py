@@ -2,19 +2,23 @@
 the paper_numbers.csv next to this file.
 
 paper_numbers.csv holds the paper's "Return of OOD tests" and "Win-rate of OOD tests" tables (4 models x 50
-episodes per method, StarCraft II, the paper's training budget) and its prediction-accuracy row for SurComb4 at
-t_env = 1M. Ours come from the simulator at 1M env steps. Standard library only, so any python3 runs it.
-Usage: python3 beside_paper.py [RESULTS_DIR]   (default: this file's folder)
+episodes per method, StarCraft II, the paper's training budget) and its prediction-accuracy rows for SurComb4 at
+t_env = 1M and 3M (its appendix tables). Ours come from the simulator at the budget named. Standard library
+only, so any python3 runs it.
+Usage: python3 beside_paper.py [RESULTS_DIR] [--tables DIR] [--budget 1M|3M]
+  RESULTS_DIR: default this file's folder; --tables: where our tables are and beside_paper.md goes (default
+  RESULTS_DIR/tables); --budget: our runs' budget, which picks the paper's accuracy row (default 1M).
 """
 
 from __future__ import annotations
 
+import argparse
 import csv
-import sys
 from pathlib import Path
 
 PAPER_METHOD = {"trama": "TRAMA", "qmix": "QMIX", "qplex": "QPLEX", "emc": "EMC"}
 TABLES = [("return", "ood_return.csv", "Return"), ("win_rate", "ood_win_rate.csv", "Win rate")]
+BUDGETS = ("1M", "3M")  # the t_env of the paper's accuracy tables we set ours beside (it has 5M too)
 
 
 def read(path: Path) -> list[dict[str, str]]:
@@ -70,10 +74,12 @@ def ours_vs_paper(ours: list[dict[str, str]], paper: list[dict[str, str]], table
     return lines + [""]
 
 
-def main(results: Path) -> Path:
+def main(results: Path, tables: Path | None = None, budget: str = "1M") -> Path:
+    if budget not in BUDGETS:
+        raise ValueError(f"the budget must be one of {', '.join(BUDGETS)}, got {budget!r}")
     paper = read(Path(__file__).resolve().parent / "paper_numbers.csv")
-    tables = results / "tables"
-    out = ["# Ours (simulator, 1M env steps) beside the paper's (StarCraft II, 5M-class budget)", "",
+    tables = results / "tables" if tables is None else tables
+    out = [f"# Ours (simulator, {budget} env steps) beside the paper's (StarCraft II, 5M-class budget)", "",
            "Ours: mean ± std across models (n = models, 50 greedy episodes each); the paper: mean ± std across "
            "its 4 models. Simulator numbers are not StarCraft II numbers; see README.md for what can and cannot "
            "be read from this.", ""]
@@ -82,19 +88,19 @@ def main(results: Path) -> Path:
             ours = read(tables / name)
             rows = list(dict.fromkeys(r["row"] for r in ours))
             out += ours_vs_paper(ours, paper, table, rows, f"{title} of OOD tests")
-    accuracy = sorted(tables.glob("prediction_accuracy_*.csv"))
-    if accuracy:
+    accuracy = tables / f"prediction_accuracy_{budget}.csv"
+    if accuracy.is_file():
         # rows: t_episode; a column per label, named by the t_env its values come from (the nearest logged to
-        # 1M). The table's rows are "surcomb4" for one TRAMA label and "surcomb4 (LABEL)" for several.
-        at = read(accuracy[-1])
+        # the budget). The table's rows are "surcomb4" for one TRAMA label and "surcomb4 (LABEL)" for several.
+        at = read(accuracy)
         returns = read(tables / "ood_return.csv") if (tables / "ood_return.csv").is_file() else []
         trama = [c for c in dict.fromkeys(r["column"] for r in returns) if paper_method(c) == "trama"]
         only = trama[0] if len(trama) == 1 else "trama"
         ours = [dict(r, row=r["column"], column=f"{label} " + r["table"].split("(")[-1].rstrip(")"))
                 for r in at for label in [accuracy_label(r["row"], only)] if label is not None]
         rows = list(dict.fromkeys(r["row"] for r in ours))
-        out += ours_vs_paper(ours, paper, "prediction_accuracy", rows,
-                             "Accuracy of trajectory class prediction on surcomb4 (paper: SurComb4 at t_env = 1M)",
+        out += ours_vs_paper(ours, paper, f"prediction_accuracy_{budget}", rows,
+                             f"Accuracy of trajectory class prediction on surcomb4 (paper: SurComb4 at t_env = {budget})",
                              first="t_episode")
     path = tables / "beside_paper.md"
     tmp = path.with_suffix(".md.tmp")
@@ -104,4 +110,11 @@ def main(results: Path) -> Path:
 
 
 if __name__ == "__main__":
-    print(f"wrote {main(Path(sys.argv[1]) if len(sys.argv) > 1 else Path(__file__).resolve().parent)}")
+    parser = argparse.ArgumentParser(description="our tables beside the paper's numbers")
+    parser.add_argument("results", nargs="?", type=Path, default=Path(__file__).resolve().parent)
+    parser.add_argument("--tables", type=Path, default=None)
+    parser.add_argument("--budget", default="1M")
+    args = parser.parse_args()
+    if args.budget not in BUDGETS:
+        parser.error(f"--budget must be one of {', '.join(BUDGETS)}, got {args.budget!r}")  # exit code 2
+    print(f"wrote {main(args.results, args.tables, args.budget)}")

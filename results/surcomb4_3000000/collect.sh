@@ -10,14 +10,18 @@
 #      classes), the constant-class ablation and QPLEX with the predicted one (their class input is inert or
 #      absent); a summary that has its rows already is not evaluated again;
 #   4. tables_<budget>/ is rebuilt from the summaries alone: `trama table ood` (the forced-class matrix
-#      included) and `trama table prediction-accuracy`.
+#      included), `trama table prediction-accuracy`, the learning curves to the budget (`trama plot
+#      learning-curves`), and beside_paper.md: ours beside the paper's OOD tables and its prediction-accuracy
+#      row at the same t_env (../surcomb4_1000000/beside_paper.py, paper_numbers.csv there).
 # Usage: bash results/surcomb4_3000000/collect.sh 1M|3M [--dry-run]
 #   RUNS_1M (default ~/trama-runs/surcomb4_1M), RUNS_3M (default ~/trama-runs/surcomb4_3M), TRAMA (default trama),
-#   EPISODES (50), REPS (50000), FROZEN (the commits a run may have trained at; see README "What runs").
+#   EPISODES (50), REPS (50000), FROZEN (the commits a run may have trained at; see README "What runs"),
+#   RESULTS_DIR (default: this file's folder; where runs_<budget>/ and tables_<budget>/ go).
 # A run whose run.json names another commit is refused: it was not trained by the frozen clone.
 set -euo pipefail
 shopt -s nullglob
 here="$(cd "$(dirname "$0")" && pwd)"
+out="${RESULTS_DIR:-$here}"
 trama=${TRAMA:-trama}
 episodes=${EPISODES:-50}
 reps=${REPS:-50000}
@@ -35,7 +39,7 @@ case "${2:-}" in
   --dry-run) dry=1 ;;
   *) echo "collect.sh: unknown argument '$2'; usage: bash collect.sh 1M|3M [--dry-run]" >&2; exit 2 ;;
 esac
-dest_root="$here/runs_$label/surcomb4"
+dest_root="$out/runs_$label/surcomb4"
 found=0
 for run in "${RUNS_1M:-$HOME/trama-runs/surcomb4_1M}"/surcomb4/*/*/ "${RUNS_3M:-$HOME/trama-runs/surcomb4_3M}"/surcomb4/*/*/; do
   run=${run%/}
@@ -78,11 +82,13 @@ print(" ".join(sorted({(info["git_commit"] or "?")[:7]} | {(s.get("git_commit") 
 done
 echo "$found runs at $label"
 [ "$dry" = 1 ] || [ "$found" = 0 ] && exit 0
-new="$here/.collect_$label.new"
+new="$out/.collect_$label.new"
 rm -rf -- "$new"
 mkdir -p "$new"
 $trama table ood "$dest_root" --tasks "$tasks" --reps "$reps" --eval-glob '*ood_*.csv' --out "$new"
 $trama table prediction-accuracy "$dest_root" --t-env "$label" --out "$new" || true  # TRAMA runs only
-rm -rf -- "$here/tables_$label"
-mv "$new" "$here/tables_$label"
-echo "wrote $here/tables_$label from the summaries in $dest_root"
+$trama plot learning-curves "$dest_root" --band std --out "$new"
+python3 "$here/../surcomb4_1000000/beside_paper.py" "$out" --tables "$new" --budget "$label"
+rm -rf -- "$out/tables_$label"
+mv "$new" "$out/tables_$label"
+echo "wrote $out/tables_$label from the summaries in $dest_root"
