@@ -6,6 +6,7 @@ compiling is checked on one task, which is where inductor could still reorder fl
 from __future__ import annotations
 
 import shutil
+import warnings
 
 import pytest
 import torch
@@ -83,8 +84,12 @@ def test_the_compiled_step_plays_the_same_episodes_and_compiles_once(monkeypatch
     reference = play(eager, 10), play(eager, 90)
     env = make_env("surcomb4", 4, 0, compiled="step")
     before = compiled_ticks.compile_seconds
-    first = play(env, 10)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        first = play(env, 10)
     assert env.compiled_mode == "step" and compiled_ticks._failed is None
+    # a training run's stderr stays clean: no dynamo warning about what it traces (the cached constants were one)
+    assert not [w for w in caught if "lru_cache" in str(w.message)]
     compiled_once = compiled_ticks.compile_seconds
     assert compiled_once > before
     torch._dynamo.config.error_on_recompile = True
