@@ -88,11 +88,14 @@ def main(results: Path, tables: Path | None = None, budget: str = "1M") -> Path:
             ours = read(tables / name)
             rows = list(dict.fromkeys(r["row"] for r in ours))
             out += ours_vs_paper(ours, paper, table, rows, f"{title} of OOD tests")
-    accuracy = tables / f"prediction_accuracy_{budget}.csv"
-    if accuracy.is_file():
-        # rows: t_episode; a column per label, named by the t_env its values come from (the nearest logged to
-        # the budget). The table's rows are "surcomb4" for one TRAMA label and "surcomb4 (LABEL)" for several.
-        at = read(accuracy)
+    # `trama table prediction-accuracy --t-env BUDGET` names its file by the t_env it used (the logged one
+    # nearest to the budget): the budget's own file, else whichever it wrote (shorter runs, as in the tests).
+    exact = tables / f"prediction_accuracy_{budget}.csv"
+    accuracy = [exact] if exact.is_file() else sorted(tables.glob("prediction_accuracy_*.csv"))
+    if accuracy:
+        # rows: t_episode; a column per label, named by the t_env its values come from. The table's rows are
+        # "surcomb4" for one TRAMA label and "surcomb4 (LABEL)" for several.
+        at = read(accuracy[-1])
         returns = read(tables / "ood_return.csv") if (tables / "ood_return.csv").is_file() else []
         trama = [c for c in dict.fromkeys(r["column"] for r in returns) if paper_method(c) == "trama"]
         only = trama[0] if len(trama) == 1 else "trama"
