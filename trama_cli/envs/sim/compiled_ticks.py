@@ -164,7 +164,9 @@ class StepRunner:
                 import torch._inductor.config as inductor_config
 
                 inductor_config.compile_threads = 1
-                self._fn = torch.compile(self.advance, dynamic=False, fullgraph=True)
+                # cpp_wrapper: the graph's ~40 kernel calls from C++, not from a generated Python function
+                # (~15% of a step at B = 8; the same kernels, so the same numbers).
+                self._fn = torch.compile(self.advance, dynamic=False, fullgraph=True, options={"cpp_wrapper": True})
             key = ("step", tuple(env.s.pos.shape), env.ticks_per_step, env._tick_flags, env.grid is None)
             start = time.perf_counter()
             try:
