@@ -26,12 +26,15 @@ from report_files import write_report
 
 from trama_cli.analysis.runs_index import find_runs, model_groups, ood_eval_file
 from trama_cli.analysis.specs import parse_task_spec, resolve_for_run
+from trama_cli.analysis.stats import MIN_MODELS_FOR_CI
+from trama_cli.analysis.tables import counted
 from trama_cli.learn.build import derive_seed
 from trama_cli.learn.evaluate import load_policy
 from trama_cli.learn.learner import batch_agent_inputs
 from trama_cli.learn.runner import run_episodes
 from trama_cli.methods.trama import CLASS_FIELD, TramaMethod
 from trama_cli.nets.agent import IndexedExtra
+from trama_cli.runs import atomic_write_text
 
 
 def return_gaps(runs: list, tasks: list[str]) -> pd.DataFrame:
@@ -105,8 +108,11 @@ def markdown(gaps: pd.DataFrame, changes: pd.DataFrame, reps: int) -> str:
                   "| preset | models | predicted | random | gap | 95% CI |", "|---|--:|--:|--:|--:|:-:|"]
         for label, group in gaps.groupby("label", sort=False):
             mean, lo, hi = bootstrap_mean_gap(group, reps)
-            lines.append(f"| {label} | {group['run'].nunique()} | {group['predicted'].mean():.3f} | "
-                         f"{group['random'].mean():.3f} | {mean:+.3f} | [{lo:+.3f}, {hi:+.3f}] |")
+            models = group["run"].nunique()
+            # Below MIN_MODELS_FOR_CI models a bootstrap CI says more than the models can (analysis/stats.py).
+            ci = f"[{lo:+.3f}, {hi:+.3f}]" if models >= MIN_MODELS_FOR_CI else f"- (no CI: {counted(models, models, 'model')})"
+            lines.append(f"| {label} | {models} | {group['predicted'].mean():.3f} | "
+                         f"{group['random'].mean():.3f} | {mean:+.3f} | {ci} |")
     if not changes.empty:
         wide = changes.pivot_table(index="task", columns="run", values="changed_mean", sort=False)
         lines += ["", "Share of agent-steps whose greedy action changes when the class input is another class for "
@@ -117,17 +123,36 @@ def markdown(gaps: pd.DataFrame, changes: pd.DataFrame, reps: int) -> str:
     return "\n".join(lines) + "\n"
 
 
+def rebuild_summary(folder: Path, reps: int, argv: list[str]) -> None:
+    """summary.md again from the CSVs in `folder`, headed by the command that measured them (its first line) and
+    the one that rebuilt the tables."""
+    files = [folder / "return_gaps.csv", folder / "action_changes.csv", folder / "summary.md"]
+    missing = [f.name for f in files if not f.is_file()]
+    if missing:
+        raise SystemExit(f"class_input_ablation.py: {folder} has no {', '.join(missing)} to rebuild from")
+    measured = files[2].read_text().splitlines()[0]
+    summary = markdown(pd.read_csv(files[0]), pd.read_csv(files[1]), reps)
+    rebuilt = "`python benchmarks/class_input_ablation.py " + " ".join(argv) + "`"
+    atomic_write_text(files[2], f"{measured}\n\nTables rebuilt from its CSVs by {rebuilt}.\n\n" + summary)
+
+
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("runs", nargs="+", type=Path, help="TRAMA run folders (or folders above them)")
+    p.add_argument("runs", nargs="*", type=Path, help="TRAMA run folders (or folders above them)")
+    p.add_argument("--from-csv", type=Path, default=None, metavar="DIR",
+                   help="rebuild DIR/summary.md from the return_gaps.csv and action_changes.csv an earlier run left "
+                        "there (no runs needed; the CSVs and the command that made them are kept)")
     p.add_argument("--tasks", default="id,ood1..ood5", help="task SPEC (default id,ood1..ood5)")
     p.add_argument("--episodes", type=int, default=32, help="greedy episodes per run and task for the sensitivity")
     p.add_argument("--seed", type=int, default=0, help="evaluation seed")
     p.add_argument("--reps", type=int, default=20_000, help="bootstrap resamples")
     p.add_argument("--out", type=Path, default=None)
     args = p.parse_args(argv)
+    if args.from_csv is not None:
+        rebuild_summary(args.from_csv, args.reps, argv if argv is not None else sys.argv[1:])
+        return
     torch.set_num_threads(1)
-    runs = [r for r in find_runs(args.runs) if r.method == "trama"]
+    runs = [r for r in find_runs(args.runs) if r.method == "trama"] if args.runs else []
     if not runs:
         raise SystemExit("no TRAMA runs among the given folders")
     tasks = parse_task_spec(args.tasks)

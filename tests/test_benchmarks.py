@@ -170,6 +170,14 @@ def test_class_input_ablation_measures_return_gaps_and_action_changes(tiny_runs,
     cia.main([str(run), "--tasks", "id,ood1", "--episodes", "2", "--reps", "200", "--out", str(tmp_path / "out")])
     summary = (tmp_path / "out" / "summary.md").read_text()
     assert "| trama | 1 |" in summary and "| surcomb3 |" in summary
+    assert "| - (no CI: 1 model) |" in summary  # one model: no CI
+    # The tables rebuild from the CSVs alone, under the command that measured them.
+    cia.main(["--from-csv", str(tmp_path / "out"), "--reps", "200"])
+    rebuilt = (tmp_path / "out" / "summary.md").read_text()
+    assert rebuilt.splitlines()[0] == summary.splitlines()[0] and "Tables rebuilt from its CSVs" in rebuilt
+    assert rebuilt.split("Tables rebuilt")[1].split("\n\n", 1)[1] == summary.split("\n\n", 1)[1]
+    with pytest.raises(SystemExit, match="no return_gaps.csv"):
+        cia.main(["--from-csv", str(tmp_path / "nowhere")])
     with pytest.raises(SystemExit, match="no TRAMA runs"):
         cia.main([str(tiny_runs / "qmix" / "qmix_seed0")])
     capsys.readouterr()

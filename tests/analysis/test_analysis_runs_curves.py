@@ -83,8 +83,12 @@ def test_aggregate_bands():
     np.testing.assert_allclose(std.upper - std.mean, [1.0, 1.0])  # ddof=0 std of {0, 2}
     sem = curves.aggregate([a, b], "sem")
     np.testing.assert_allclose(sem.upper - sem.mean, [1.0, 1.0])  # sqrt(2) / sqrt(2)
-    ci = curves.aggregate([a, b], "ci")
-    assert np.all(ci.lower <= ci.mean) and np.all(ci.mean <= ci.upper)
+    c = pd.Series([1.0, 3.0], index=[0, 10])
+    ci = curves.aggregate([a, b, c], "ci")
+    assert np.all(ci.lower <= ci.mean) and np.all(ci.mean <= ci.upper) and np.all(ci.lower < ci.upper)
+    two = curves.aggregate([a, b], "ci")  # below 3 runs: the mean, no CI band
+    np.testing.assert_allclose(two.mean, [1.0, 3.0])
+    assert np.isnan(two.lower).all() and np.isnan(two.upper).all()
     with pytest.raises(UserError, match="unknown band"):
         curves.aggregate([a], "iqr")
 

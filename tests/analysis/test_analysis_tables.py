@@ -50,7 +50,7 @@ def test_writers_mark_best_and_state_statistic(tmp_path):
     paths = write_table(t, tmp_path, "ret")
     assert [p.name for p in paths] == ["ret.csv", "ret.md", "ret.tex"]
     df = pd.read_csv(paths[0])
-    assert list(df.columns) == ["table", "statistic", "row", "column", "mean", "spread", "n", "best"]
+    assert list(df.columns) == ["table", "statistic", "row", "column", "mean", "spread", "n", "best", "note"]
     assert df.loc[df["best"], ["row", "column"]].values.tolist() == [["a", "y"], ["b", "x"], ["b", "y"]]
 
 
@@ -129,9 +129,11 @@ def test_robust_summary_iqm_poi_and_p_values(rf):
     assert p_t.cells[("qmix", "trama")].mean == pytest.approx(1.0)
     assert set(frame["statistic"]) == {"iqm", "probability_of_improvement"} and (frame["unit"] == "model").all()
     assert np.all(frame["lower"].dropna() <= frame["upper"].dropna())
-    # Fewer than 3 models: the IQM shows, its CI cells do not (two models resample to at most three means).
-    assert iqm_t.text("IQM", "trama") != "-" and iqm_t.text("IQM 95% CI low", "trama") == "-"
-    assert iqm_t.text("IQM 95% CI high", "qmix") == "-"
+    # Fewer than 3 models: the IQM shows, its CI cells do not and say why (two models resample to at most three
+    # means); each P(row > col) carries its p-value in its cell.
+    assert iqm_t.text("IQM", "trama") != "-" and iqm_t.text("IQM 95% CI low", "trama") == "- (no CI: 1 model)"
+    assert iqm_t.text("IQM 95% CI high", "qmix") == "- (no CI: 2 models)"
+    assert poi_t.text("trama", "qmix") == "0.875 (p = 0.333)" and poi_t.text("qmix", "trama") == "0.125 (p = 1.000)"
     assert "- = fewer than 3 models, no CI (trama, qmix)" in iqm_t.statistic
     assert frame[["lower", "upper"]].isna().all().all()
 
@@ -160,6 +162,15 @@ def test_a_cell_of_one_value_shows_no_spread():
     assert t.text("r", "one") == "**1.860**\\*"
     assert t.text("r", "two") == "1.500±0.250"
     assert t.text("r", "two", latex=True) == "1.500$\\pm$0.250"
+
+
+def test_a_cell_note_follows_its_number_or_says_why_the_cell_is_empty():
+    t = Table(title="t", statistic="s", rows=["r"], columns=["a", "b"], best=None,
+              cells={("r", "a"): Cell(0.677, n=4, note="p = 0.186"), ("r", "b"): Cell(float("nan"), note="no CI: 2 models")})
+    assert t.text("r", "a") == "0.677 (p = 0.186)" and t.text("r", "b") == "- (no CI: 2 models)"
+    assert "| r | 0.677 (p = 0.186) | - (no CI: 2 models) |" in t.to_markdown()
+    assert "0.677 (p = 0.186) & - (no CI: 2 models)" in t.to_latex()
+    assert t.to_frame()["note"].tolist() == ["p = 0.186", "no CI: 2 models"]
 
 
 def test_a_unit_combination_keeps_its_cell_in_markdown_and_latex():

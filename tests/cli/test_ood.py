@@ -76,7 +76,7 @@ def test_ood_eval_writes_rows_and_tables(runs, tmp_path, fake_eval):
     per_run = sorted(p.name for p in runs.rglob("eval/*.csv"))
     assert per_run.count("ood_ood1.csv") == 4 and per_run.count("ood_surcomb4.csv") == 4
     ret = pd.read_csv(out / "ood_return.csv")
-    assert list(ret.columns) == ["table", "statistic", "row", "column", "mean", "spread", "n", "best"]
+    assert list(ret.columns) == ["table", "statistic", "row", "column", "mean", "spread", "n", "best", "note"]
     cell = ret[(ret["row"] == "ood1") & (ret["column"] == "qmix")].iloc[0]
     # qmix models: seed - 1 + mean(0, .1, .2, .3) = 0.15 and 1.15 -> mean 0.65, std 0.5 (ddof 0).
     assert cell["mean"] == pytest.approx(0.65) and cell["spread"] == pytest.approx(0.5) and cell["n"] == 2

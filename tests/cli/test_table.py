@@ -8,7 +8,7 @@ from typer.testing import CliRunner
 
 from trama_cli.cli.app import app
 
-TABLE_COLUMNS = ["table", "statistic", "row", "column", "mean", "spread", "n", "best"]
+TABLE_COLUMNS = ["table", "statistic", "row", "column", "mean", "spread", "n", "best", "note"]
 
 
 def invoke(*args):

@@ -5,7 +5,7 @@ imports it.
 
 runs_index   find run folders, read config.yaml / run.json / metrics.csv / eval/*.csv, group by label
 specs        task SPEC parser (`ood1..ood5`, `id,ood1,ood3`) and t_env lists (`1M,3M,5M`)
-stats        mean ± std, sem, IQM, optimality gap, stratified bootstrap CIs, probability of improvement
+stats        mean ± std, sem, IQM, optimality gap, bootstrap CIs over whole models, P(X > Y), permutation p
 curves       align runs on t_env, mean with a std / sem / bootstrap-CI band, normalised cumulative return
 max_return   the maximum test return of a task (cumulative-return normaliser); task_facts reads the registry
 tables       Table -> CSV, Markdown, LaTeX, best per row marked *, statistic stated

@@ -54,8 +54,9 @@ def smoothed(series: pd.Series, window: int) -> pd.Series:
 
 
 def aggregate(series: Sequence[pd.Series], band: str = "std", *, seed: int = 0, smooth: int = 1) -> Curve:
-    """Mean over runs with a band: std (ddof=stats.STD_DDOF), sem, or 95% percentile bootstrap CI; each run
-    first smoothed over `smooth` logged points (1 = not at all)."""
+    """Mean over runs with a band: std (ddof=stats.STD_DDOF), sem, or 95% percentile bootstrap CI (none, NaN
+    bounds, below stats.MIN_MODELS_FOR_CI runs); each run first smoothed over `smooth` logged points (1 = not at
+    all)."""
     if band not in BANDS:
         raise UserError(f"unknown band {band!r}; choose one of {', '.join(BANDS)}")
     t, v = align([smoothed(s, smooth) for s in series])  # v [R, P]
@@ -66,8 +67,10 @@ def aggregate(series: Sequence[pd.Series], band: str = "std", *, seed: int = 0, 
     elif band == "sem":
         spread = v.std(axis=0, ddof=1) / np.sqrt(v.shape[0]) if v.shape[0] > 1 else np.zeros_like(mean)
         lower, upper = mean - spread, mean + spread
-    else:
+    elif v.shape[0] >= stats.MIN_MODELS_FOR_CI:
         lower, upper = stats.bootstrap_mean_ci(v, seed=seed)
+    else:  # too few runs for a CI (analysis/stats.py): the mean alone, no band
+        lower, upper = np.full_like(mean, np.nan), np.full_like(mean, np.nan)
     return Curve(t, mean, lower, upper, v.shape[0], band, smooth)
 
 

@@ -193,17 +193,17 @@ def robust_summary(models: pd.DataFrame, tasks: Sequence[str], labels: Sequence[
             ci = stats.bootstrap_ci(m, agg, reps=reps, seed=seed, unit=unit)
             agg_t.cells[(names[agg], lab)] = Cell(ci.estimate, n=m.shape[0])
             shown = lab not in few
-            if shown:
-                agg_t.cells[(f"{names[agg]} 95% CI low", lab)] = Cell(ci.lower, n=m.shape[0])
-                agg_t.cells[(f"{names[agg]} 95% CI high", lab)] = Cell(ci.upper, n=m.shape[0])
+            why = "" if shown else f"no CI: {counted(m.shape[0], m.shape[0], 'model')}"
+            agg_t.cells[(f"{names[agg]} 95% CI low", lab)] = Cell(ci.lower if shown else math.nan, n=m.shape[0], note=why)
+            agg_t.cells[(f"{names[agg]} 95% CI high", lab)] = Cell(ci.upper if shown else math.nan, n=m.shape[0], note=why)
             lower, upper = (ci.lower, ci.upper) if shown else (math.nan, math.nan)
             records.append((agg, lab, "", ci.estimate, lower, upper, math.nan, m.shape[0], 0))
     square = {"rows": list(matrices), "columns": list(matrices), "row_header": "P(row > col)", "best": None}
     poi_t = Table(
         title=f"Probability of improvement ({what})",
-        statistic="P(row method > column method) between models, averaged over tasks; the CSV beside it holds "
-                  f"the {boot}, each method resampled on its own (none below {stats.MIN_MODELS_FOR_CI} models), "
-                  "and the permutation p-value",
+        statistic="P(row method > column method) between models, averaged over tasks, with its one-sided exact "
+                  "permutation p-value over model labels (the p table beside it says how); the intervals CSV holds "
+                  f"the {boot}, each method resampled on its own (none below {stats.MIN_MODELS_FOR_CI} models)",
         **square,
     )
     p_t = Table(
@@ -219,7 +219,7 @@ def robust_summary(models: pd.DataFrame, tasks: Sequence[str], labels: Sequence[
                 continue
             ci = stats.probability_of_improvement(ma, mb, reps=reps, seed=seed, unit=unit)
             p_value = stats.permutation_p_value(ma, mb, seed=seed)
-            poi_t.cells[(a, b)] = Cell(ci.estimate, n=ma.shape[0])
+            poi_t.cells[(a, b)] = Cell(ci.estimate, n=ma.shape[0], note=f"p = {p_value:.3f}")
             p_t.cells[(a, b)] = Cell(p_value, n=ma.shape[0] + mb.shape[0])
             lower, upper = (math.nan, math.nan) if {a, b} & set(few) else (ci.lower, ci.upper)
             records.append(("probability_of_improvement", a, b, ci.estimate, lower, upper, p_value,

@@ -27,6 +27,7 @@ class Cell:
     mean: float
     spread: float = float("nan")  # std (or another stated spread); NaN = show the mean alone
     n: int = 0  # how many values (runs/models) went into it
+    note: str = ""  # shown after the number, or instead of it when there is none (why a cell is empty)
 
 
 @dataclass
@@ -63,26 +64,25 @@ class Table:
     def text(self, row: str, col: str, *, latex: bool = False) -> str:
         cell = self.cells.get((row, col))
         if cell is None or math.isnan(cell.mean):
-            return "-"
+            return f"- ({cell.note})" if cell is not None and cell.note else "-"
         mean = f"{cell.mean:.{self.digits}f}"
         if col in self.best_columns(row):
             mean = f"$\\boldsymbol{{{mean}}}^*$" if latex else f"**{mean}**\\*"
-        if math.isnan(cell.spread) or cell.n == 1:  # one value has no spread to show (not a spread of 0)
-            return mean
-        pm = "$\\pm$" if latex else "±"
-        return f"{mean}{pm}{cell.spread:.{self.digits}f}"
+        if not (math.isnan(cell.spread) or cell.n == 1):  # one value has no spread to show (not a spread of 0)
+            pm = "$\\pm$" if latex else "±"
+            mean = f"{mean}{pm}{cell.spread:.{self.digits}f}"
+        return f"{mean} ({cell.note})" if cell.note else mean
 
     def to_frame(self) -> pd.DataFrame:
-        """Long numeric form: row, column, mean, spread, n, best (the CSV behind the table)."""
+        """Long numeric form: row, column, mean, spread, n, best, note (the CSV behind the table)."""
         records = []
         for r in self.rows:
             best = self.best_columns(r)
             for c in self.columns:
                 cell = self.cells.get((r, c), Cell(float("nan")))
-                records.append(
-                    {"row": r, "column": c, "mean": cell.mean, "spread": cell.spread, "n": cell.n, "best": c in best}
-                )
-        df = pd.DataFrame.from_records(records, columns=["row", "column", "mean", "spread", "n", "best"])
+                records.append({"row": r, "column": c, "mean": cell.mean, "spread": cell.spread, "n": cell.n,
+                                "best": c in best, "note": cell.note})
+        df = pd.DataFrame.from_records(records, columns=["row", "column", "mean", "spread", "n", "best", "note"])
         df.insert(0, "statistic", self.statistic)
         df.insert(0, "table", self.title)
         return df

@@ -27,8 +27,8 @@ its classes are recorded, so its confidence is reported as usual. Not a training
 - `random`: a class drawn uniformly per agent at the start of each episode and held (the same g vectors, no
   information about the trajectory).
 - `matched-random`: per agent and episode, with probability 1/n_cl pi_zeta's class at every step (as trained),
-  otherwise a uniform class drawn at the start and held: the agents act on their own prediction as often as
-  under `random` by chance, but then with its timing.
+  otherwise a uniform class drawn at the start and held: the agents follow their own prediction, with its
+  timing, in about 1/n_cl of agent-episodes (plus the held class's chance agreements, as under `random`).
 - `fixed`: every agent acts on one class k for the whole episode, once per k = 0..n_cl-1 (`fixed-<k>` rows):
   the forced-class matrix, return per (k, unit combination).
 - `oracle`: every agent acts on the class its episode's unit combination maps to, the majority of f_psi's
