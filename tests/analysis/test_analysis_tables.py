@@ -180,3 +180,26 @@ def test_a_unit_combination_keeps_its_cell_in_markdown_and_latex():
     assert row == "| ood2: 5c\\|surrounded | 1.500 |"  # one column: nothing to star
     assert row.replace("\\|", "").count("|") == 3  # two cells
     assert "ood2: 5c\\textbar{}surrounded & " in t.to_latex()
+
+
+def test_class_input_controls_pair_the_same_episodes_per_model():
+    from trama_cli.analysis import class_input
+
+    rows = []
+    # model M: on task a the random class returns 1 more on both episodes, on task b 0 and -2 (mean -1);
+    # episode 2 of task b was played with pi_zeta's class only, so it has no pair.
+    for task, base, rand in (("a", [1.0, 2.0], [2.0, 3.0]), ("b", [4.0, 4.0, 9.0], [4.0, 2.0])):
+        for mode, values in (("predicted", base), ("random", rand)):
+            rows += [{"run_id": "M", "task": task, "seed": 0, "episode": i, "return": v, "class_input": mode,
+                      "label": "trama" if mode == "predicted" else "trama (random class)"}
+                     for i, v in enumerate(values)]
+    episodes = pd.DataFrame(rows)
+    pairs = class_input.paired_differences(episodes, "random")
+    assert len(pairs) == 4 and pairs["diff"].tolist() == [1.0, 1.0, 0.0, -2.0]
+    est, lo, hi = class_input.paired_ci(pairs, reps=2000)
+    assert est == pytest.approx(0.0)  # tasks weigh the same: (1 + (-1)) / 2
+    assert lo == pytest.approx(-0.5) and hi == pytest.approx(0.5)  # a: always +1; b: -2, -1 or 0
+    table, frame = class_input.paired_class_input(episodes, reps=2000)
+    assert table.columns == ["random class"] and table.text("M", "random class") == "0.000 (CI -0.500, +0.500)"
+    assert frame.iloc[0]["pairs"] == 4 and frame.iloc[0]["share_identical"] == pytest.approx(0.25)
+    assert class_input.paired_class_input(episodes[episodes["class_input"] == "predicted"]) is None

@@ -154,6 +154,11 @@ def test_class_input_ablation_evaluates_trama_per_mode_into_its_own_files_and_co
     assert cell["trama"] - cell["trama (random class)"] == pytest.approx(0.5)
     poi = pd.read_csv(out / "ood_intervals.csv")
     assert ((poi["a"] == "trama") & (poi["b"] == "trama (random class)")).any()
+    # Per TRAMA model, the random class against pi_zeta's on the same episodes: -0.5 on ood1 (as above), and
+    # pairs only where both modes played (3 episodes x 2 tasks); QMIX has no class input, so no row.
+    paired = pd.read_csv(out / "class_input_paired_intervals.csv")
+    assert len(paired) == 2 and paired["run_id"].str.startswith("surcomb4/trama/").all()  # the two TRAMA models
+    assert (paired["pairs"] == 6).all() and (paired["control"] == "random").all()
     # `trama table ood` reads the ablated rows only when its --eval-glob takes them, labelled apart again.
     for glob, columns in (("ood_*.csv", ["qmix", "trama"]), ("*ood_*.csv", ["qmix", "trama", "trama (random class)"])):
         res = invoke("table", "ood", runs, "--eval-glob", glob, "--out", tmp_path / glob.replace("*", "x"), "--reps", 200)

@@ -14,6 +14,8 @@ Outputs in one folder:
     ood_intervals.csv                     every IQM / mean / P(X>Y) interval and p-value: return, normalised
                                           return and win rate
     ood_combinations.{csv,md,tex}         return per unit combination within each task (rows carry task_label)
+    class_input_paired.{csv,md,tex}       TRAMA's class-input controls minus pi_zeta's class, per model, on the
+                                          same episodes (analysis/class_input.py), and its _intervals.csv
     ood_confidence.{csv,md,tex} + .png    TRAMA only: predictor confidence and flagged-OOD share, box plot
     ood_confidence_episodes.csv           the per-episode values behind the box plot
     forced_class_*                        with `--class-input fixed` rows: the forced-class matrix
@@ -29,7 +31,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import pandas as pd
 
-from trama_cli.analysis import figures, ood
+from trama_cli.analysis import class_input, figures, ood
 from trama_cli.analysis.outputs import write_csv_atomic
 from trama_cli.analysis.specs import table_order
 from trama_cli.analysis.tables import write_table
@@ -95,6 +97,11 @@ def write_ood_report(episodes: pd.DataFrame, out_dir: Path, *, tasks: Sequence[s
             paths += write_table(agg_t, out_dir, "ood_normalised_return")
     write_csv_atomic(out_dir / "ood_intervals.csv", pd.concat(intervals, ignore_index=True))
     paths.append(out_dir / "ood_intervals.csv")
+    paired = class_input.paired_class_input(episodes, reps=min(reps, 20_000), seed=seed)
+    if paired is not None:
+        paths += write_table(paired[0], out_dir, "class_input_paired")
+        write_csv_atomic(out_dir / "class_input_paired_intervals.csv", paired[1])
+        paths.append(out_dir / "class_input_paired_intervals.csv")
     combos = ood.combination_table(episodes, tasks, labels, id_tasks)
     if combos is not None:
         paths += write_table(combos, out_dir, "ood_combinations")
