@@ -67,3 +67,22 @@ def test_report_files_and_none_without_fixed_rows(episodes, tmp_path):
     plain = episodes[episodes["class_input"].isna()]
     assert write_forced_class_report(plain, tmp_path / "none") == [] and not (tmp_path / "none").exists()
     assert np.isnan(pd.read_csv(paths[1])["mapped_win_share"]).sum() == 0
+
+
+def test_the_paired_gap_compares_the_classes_on_the_same_episodes(episodes):
+    from trama_cli.analysis.forced_class import paired_gaps
+
+    # Model A's forced-class episodes, numbered as ood-eval numbers them: each index is one start, played once
+    # per class. X (mapped 1): episodes 0 and 1 return 1 under class 0 and 3 under class 1; Y (mapped 0): 2 and 2.
+    a = episodes[(episodes["run_id"] == "A") & episodes["class_input"].fillna("").str.startswith("fixed")].copy()
+    a["seed"] = 0
+    a["episode"] = a.groupby("class_input").cumcount()
+    b = episodes[(episodes["run_id"] == "B") & episodes["class_input"].fillna("").str.startswith("fixed")]
+    played = pd.concat([episodes[episodes["class_input"].isna()], a, b], ignore_index=True)
+    gaps = paired_gaps(played).sort_values("episode")
+    assert gaps["gap"].tolist() == [2.0, 2.0, 0.0]
+    s = model_summary(forced_class_matrix(played), played).set_index("run_id")
+    assert s.loc["A", "gap_paired"] == pytest.approx(4 / 3) and s.loc["A", "paired_episodes"] == 3
+    assert 0.0 <= s.loc["A", "gap_paired_lower"] <= 4 / 3 <= s.loc["A", "gap_paired_upper"] <= 2.0
+    assert np.isnan(s.loc["B", "gap_paired"])  # B's rows carry no episode index: nothing to pair
+    assert paired_gaps(episodes).empty

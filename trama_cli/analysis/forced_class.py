@@ -67,10 +67,38 @@ def forced_class_matrix(episodes: pd.DataFrame) -> pd.DataFrame:
     return matrix.rename(columns={"label_base": "label"})
 
 
-def model_summary(matrix: pd.DataFrame) -> pd.DataFrame:
+def paired_gaps(episodes: pd.DataFrame) -> pd.DataFrame:
+    """Per episode played under every forced class (the same task, eval seed and episode index, so the same unit
+    combination and start): the return with its combination's mapped class minus the mean over the other
+    classes. Columns run_id, task, seed, episode, gap; episodes of a combination without a mapped class drop."""
+    fixed = fixed_rows(episodes)
+    keys = ["run_id", "task", "seed", "episode"]
+    if fixed.empty or not set(keys) <= set(fixed.columns):
+        return pd.DataFrame(columns=[*keys, "gap"])
+    fixed = fixed.merge(mapped_classes(episodes), on=["run_id", "task", "task_label"], how="inner")
+    wide = fixed.pivot_table(index=[*keys, "mapped_class"], columns="forced_class", values="return").dropna()
+    classes = wide.columns.to_numpy()
+    values = wide.to_numpy(float)
+    mapped = wide.index.get_level_values("mapped_class").to_numpy()
+    is_mapped = classes[None, :] == mapped[:, None]
+    keep = is_mapped.any(axis=1)
+    gap = (values * is_mapped).sum(1) - (values * ~is_mapped).sum(1) / np.maximum((~is_mapped).sum(1), 1)
+    out = wide.index.to_frame(index=False)[keys].assign(gap=gap)
+    return out[keep].reset_index(drop=True)
+
+
+def paired_gap_ci(gaps: pd.DataFrame, reps: int = 20_000, seed: int = 0) -> tuple[float, float, float]:
+    """Mean over tasks of each task's mean paired gap, and its 95% bootstrap CI over episodes within each task."""
+    from trama_cli.analysis.class_input import paired_ci
+
+    return paired_ci(gaps.rename(columns={"gap": "diff"}), reps=reps, seed=seed)
+
+
+def model_summary(matrix: pd.DataFrame, episodes: pd.DataFrame | None = None) -> pd.DataFrame:
     """Per (label, run_id), then pooled per label (run_id "all"): combinations with a mapped class, how many
     of them the mapped class wins (best mean return among the forced classes; a tie counts as a win shared
-    among the tied), the chance rate 1 / n_cl, and the mean gap mapped minus others."""
+    among the tied), the chance rate 1 / n_cl, and the mean gap mapped minus others; with `episodes`, per model
+    also that gap on paired episodes (`paired_gaps`) with its 95% CI over episodes."""
     records = []
     for (label, run_id), model in matrix.groupby(["label", "run_id"], sort=False):
         n_cl = int(model["forced_class"].nunique())
@@ -88,13 +116,22 @@ def model_summary(matrix: pd.DataFrame) -> pd.DataFrame:
                         float(np.mean(gaps)) if gaps else np.nan))
     cols = ["label", "run_id", "n_cl", "combinations", "mapped_wins", "mapped_win_share", "chance", "gap_mapped_minus_others"]
     per_model = pd.DataFrame.from_records(records, columns=cols)
+    paired = ["gap_paired", "gap_paired_lower", "gap_paired_upper", "paired_episodes"]
+    gaps = paired_gaps(episodes) if episodes is not None else pd.DataFrame(columns=["run_id", "gap"])
+    for col in paired:
+        per_model[col] = np.nan
+    for i, run_id in per_model["run_id"].items():
+        mine = gaps[gaps["run_id"] == run_id]
+        if len(mine):
+            per_model.loc[i, paired] = [*paired_gap_ci(mine), len(mine)]
     pooled = []
     for label, models in per_model.groupby("label", sort=False):
         combos = int(models["combinations"].sum())
         wins = float(models["mapped_wins"].sum())
         pooled.append((label, "all", int(models["n_cl"].max()), combos, wins, wins / combos if combos else np.nan,
-                       float((1.0 / models["n_cl"]).mean()), float(models["gap_mapped_minus_others"].mean())))
-    return pd.concat([per_model, pd.DataFrame.from_records(pooled, columns=cols)], ignore_index=True)
+                       float((1.0 / models["n_cl"]).mean()), float(models["gap_mapped_minus_others"].mean()),
+                       float(models["gap_paired"].mean()), np.nan, np.nan, float(models["paired_episodes"].sum())))
+    return pd.concat([per_model, pd.DataFrame.from_records(pooled, columns=cols + paired)], ignore_index=True)
 
 
 def _summary_markdown(summary: pd.DataFrame) -> str:
@@ -102,15 +139,19 @@ def _summary_markdown(summary: pd.DataFrame) -> str:
         "**Forced-class matrix** — every agent acts on class k for the whole episode, once per k; a combination's "
         "mapped class is the majority of f_psi's classes over its episodes with the predicted class. "
         "'mapped wins' = combinations on which the mapped class gives the best mean return (chance: 1/n_cl); "
-        "gap = return with the mapped class minus the mean over the other classes. Model 'all' pools a label's "
-        "models.",
+        "gap = return with the mapped class minus the mean over the other classes, per combination; paired gap = "
+        "the same on each episode played under every class (same start), mean over tasks, with its 95% bootstrap "
+        "CI over episodes within each task (per model; none pooled). Model 'all' pools a label's models.",
         "",
-        "| label | model | n_cl | combinations | mapped wins | share | chance | gap |",
-        "|---|---|--:|--:|--:|--:|--:|--:|",
+        "| label | model | n_cl | combinations | mapped wins | share | chance | gap | paired gap [95% CI] |",
+        "|---|---|--:|--:|--:|--:|--:|--:|:-:|",
     ]
     for r in summary.itertuples(index=False):
+        paired = "-" if np.isnan(r.gap_paired) else f"{r.gap_paired:+.3f}"
+        if not np.isnan(r.gap_paired_lower):
+            paired += f" [{r.gap_paired_lower:+.3f}, {r.gap_paired_upper:+.3f}]"
         lines.append(f"| {r.label} | {r.run_id} | {r.n_cl} | {r.combinations} | {r.mapped_wins:g} | "
-                     f"{r.mapped_win_share:.2f} | {r.chance:.2f} | {r.gap_mapped_minus_others:+.3f} |")
+                     f"{r.mapped_win_share:.2f} | {r.chance:.2f} | {r.gap_mapped_minus_others:+.3f} | {paired} |")
     return "\n".join(lines) + "\n"
 
 
@@ -151,7 +192,7 @@ def write_forced_class_report(episodes: pd.DataFrame, out_dir: Path, *, pdf: boo
     if matrix.empty:
         return []
     out_dir.mkdir(parents=True, exist_ok=True)
-    summary = model_summary(matrix)
+    summary = model_summary(matrix, episodes)
     write_csv_atomic(out_dir / "forced_class_matrix.csv", matrix)
     write_csv_atomic(out_dir / "forced_class_summary.csv", summary)
     write_text_atomic(out_dir / "forced_class_summary.md", _summary_markdown(summary))
