@@ -133,3 +133,23 @@ def test_unset_means_auto_which_compiles_the_training_env_only_where_it_pays(mon
     other = make_env("surcomb4", 8, 0)
     assert not compile_training_step(other, cfg, 200_000) and not other._whole_step.want_compiled
     assert not compile_training_step(object(), cfg, 200_000)  # a backend without the switch
+
+
+def test_the_compiled_step_takes_the_optional_paths_its_task_can_need_and_no_other():
+    """The flags the compiled step fixes at reset come from the task's unit pool, which holds every type that
+    episodes draw: colossi splash, banelings burst, medivacs heal."""
+    from trama_cli.envs.sim.spawn import unit_pool
+    from trama_cli.envs.sim.units import UNIT_NAMES
+
+    flags = {}
+    for name in TASKS:
+        env = make_env(name, 64, 0, compiled="step")
+        drawn = set()
+        for _ in range(4):
+            env.reset()
+            drawn |= {UNIT_NAMES[i] for i in env.s.types.unique().tolist()}
+        assert drawn <= unit_pool(env.task), name
+        flags[name] = env._tick_flags
+    assert flags["surcomb4"] == (True, False, False)  # stalkers, zealots, colossi
+    assert any(f[1] for f in flags.values()) and any(f[2] for f in flags.values())
+    assert any(f == (False, False, False) for f in flags.values())

@@ -26,9 +26,10 @@ from trama_cli.envs.sim.dynamics import (
 )
 from trama_cli.envs.sim.enemy_ai import enemy_orders
 from trama_cli.envs.sim.features import make_layout, observe, ranges, unit_facts
-from trama_cli.envs.sim.spawn import Spawn, draw_spawn, full_health
+from trama_cli.envs.sim.spawn import Spawn, draw_spawn, full_health, unit_pool
 from trama_cli.envs.sim.state import MOVE, NO_ORDER, TARGET, SimState, unit_stats
-from trama_cli.envs.sim.units import TYPE_ID, unit_table
+from trama_cli.envs.sim.units import TYPE_ID, UNIT_NAMES, UNITS, unit_table
+from trama_cli.unit_types import RACE
 from trama_cli.tasks import FixedTeams, Task
 
 GATES = ("smacv2_bug", "per_row", "none")
@@ -83,6 +84,9 @@ class SimEnv:
         self.layout = make_layout(task, gate, self.device)
         self.grid = terrain_grid(task.terrain, self.device)
         self.fixed_spawn = fixed_spawn
+        # every unit type an episode can hold: which optional paths the compiled step must be able to take
+        self.unit_pool = unit_pool(task) if fixed_spawn is None else frozenset(
+            UNIT_NAMES[i] for i in fixed_spawn.types.unique().tolist())
         self.task_labels: list[str] = task.task_labels
         self.attack_point = torch.tensor(task.enemy_attack_point, device=self.device)
         self.move_vectors = torch.tensor(_MOVE_VECTORS, device=self.device) * MOVE_AMOUNT
@@ -142,10 +146,15 @@ class SimEnv:
         self.facts = unit_facts(self.layout, self.st, self.s.types)
         if self._whole_step.want_compiled:
             # Which optional paths a step takes must not change from reset to reset, or every new mix of units
-            # would recompile the step: take each path the task's unit pool allows. A path with none of its
-            # units present changes nothing (the tests hold the episodes equal to the eager ones).
-            self.has_shields = self.has_slow_regen = self.has_healers = True
-            self._tick_flags = (True, True, True)
+            # would recompile the step: take each path some unit of the task's pool needs. A path with none of
+            # its units present changes nothing (the tests hold the episodes equal to the eager ones), and one
+            # that no unit of the pool needs is never taken eagerly either.
+            pool = self.unit_pool
+            splash = {UNITS[u].splash for u in pool}
+            self.has_shields = any(UNITS[u].shield > 0 for u in pool)
+            self.has_slow_regen = any(RACE[u] == "zerg" or u == "medivac" for u in pool)
+            self.has_healers = "medivac" in pool
+            self._tick_flags = (bool(splash - {0}), 2 in splash, "medivac" in pool)
             self.facts = dataclasses.replace(self.facts, ally_healers="medivac" in self.task.type_bit_order)
         keep = None if mask is None else ~mask
         self._refresh(keep, tag_twice=True)

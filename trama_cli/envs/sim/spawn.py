@@ -72,6 +72,16 @@ def composition_ids(task: Task, ally_types: torch.Tensor) -> torch.Tensor:
     return table[(counts * weights).sum(1)]
 
 
+def unit_pool(task: Task) -> frozenset[str]:
+    """Every unit type `draw_teams` can place in an episode of `task` (either team)."""
+    teams = task.teams
+    if isinstance(teams, Combinations):
+        return frozenset(u for combo in teams.combos for u in combo)
+    if isinstance(teams, FixedTeams):
+        return frozenset(u for u, _, _ in (*teams.allies, *teams.enemies))
+    return frozenset(teams.unit_types)
+
+
 def draw_teams(task: Task, n: int, gen: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
     """Ally [N, A] and enemy [N, E] type ids, enemies in SC2 creation (team list) order."""
     dev = gen.device
