@@ -29,8 +29,8 @@ from trama_cli.envs.sim.features import make_layout, observe, ranges, unit_facts
 from trama_cli.envs.sim.spawn import Spawn, draw_spawn, full_health, unit_pool
 from trama_cli.envs.sim.state import MOVE, NO_ORDER, TARGET, SimState, unit_stats
 from trama_cli.envs.sim.units import TYPE_ID, UNIT_NAMES, UNITS, unit_table
-from trama_cli.unit_types import RACE
 from trama_cli.tasks import FixedTeams, Task
+from trama_cli.unit_types import RACE
 
 GATES = ("smacv2_bug", "per_row", "none")
 LOOPS_PER_STEP = 8
