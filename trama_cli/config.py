@@ -262,9 +262,11 @@ def validate(cfg: Config) -> None:
         "mixer.n_heads": cfg.mixer.n_heads,
         "mixer.n_kernels": cfg.mixer.n_kernels,
     }
+    own_flag = {"t_max": "--t-max", "batch_envs": "--batch-envs"}  # `trama train` flags of their own
     for path, value in positive.items():
         if value < 1:
-            raise UserError(f"{path} must be >= 1 (got {value}); set --set {path}=<positive int>")
+            fix = f"pass {own_flag[path]} <positive int>" if path in own_flag else f"set --set {path}=<positive int>"
+            raise UserError(f"{path} must be >= 1 (got {value}); {fix}")
     if cfg.learner.batch_size_episodes > cfg.buffer.capacity_episodes:
         raise UserError(
             f"learner.batch_size_episodes ({cfg.learner.batch_size_episodes}) exceeds buffer.capacity_episodes "
