@@ -48,13 +48,13 @@ def paired_class_input(episodes: pd.DataFrame, *, reps: int = 20_000, seed: int 
                        ) -> tuple[Table, pd.DataFrame] | None:
     """Per model (rows) and control (columns): the control's return minus pi_zeta's class's on the same
     episodes, averaged over tasks, with its 95% CI over episode pairs in the cell; None without controls."""
-    found = [c for c in CONTROLS if not paired_differences(episodes, c).empty]
+    by_control = {c: paired_differences(episodes, c) for c in CONTROLS}
+    found = [c for c, pairs in by_control.items() if not pairs.empty]
     if not found:
         return None
     records = []
     for control in found:
-        pairs = paired_differences(episodes, control)
-        for run_id, group in pairs.groupby("run_id", sort=True):
+        for run_id, group in by_control[control].groupby("run_id", sort=True):
             est, lo, hi = paired_ci(group, reps=reps, seed=seed)
             records.append({"run_id": run_id, "control": control, "diff": est, "lower": lo, "upper": hi,
                             "pairs": len(group), "tasks": group["task"].nunique(),

@@ -87,6 +87,12 @@ class SimEnv:
         # every unit type an episode can hold: which optional paths the compiled step must be able to take
         self.unit_pool = unit_pool(task) if fixed_spawn is None else frozenset(
             UNIT_NAMES[i] for i in fixed_spawn.types.unique().tolist())
+        splash = {UNITS[u].splash for u in self.unit_pool}
+        # shields, slow regeneration, healers, and the ticks' (splash, bursts, heals): fixed for the env's life
+        self._pool_paths = (any(UNITS[u].shield > 0 for u in self.unit_pool),
+                            any(RACE[u] == "zerg" or u == "medivac" for u in self.unit_pool),
+                            "medivac" in self.unit_pool,
+                            (bool(splash - {0}), 2 in splash, "medivac" in self.unit_pool))
         self.task_labels: list[str] = task.task_labels
         self.attack_point = torch.tensor(task.enemy_attack_point, device=self.device)
         self.move_vectors = torch.tensor(_MOVE_VECTORS, device=self.device) * MOVE_AMOUNT
@@ -149,12 +155,7 @@ class SimEnv:
             # would recompile the step: take each path some unit of the task's pool needs. A path with none of
             # its units present changes nothing (the tests hold the episodes equal to the eager ones), and one
             # that no unit of the pool needs is never taken eagerly either.
-            pool = self.unit_pool
-            splash = {UNITS[u].splash for u in pool}
-            self.has_shields = any(UNITS[u].shield > 0 for u in pool)
-            self.has_slow_regen = any(RACE[u] == "zerg" or u == "medivac" for u in pool)
-            self.has_healers = "medivac" in pool
-            self._tick_flags = (bool(splash - {0}), 2 in splash, "medivac" in pool)
+            self.has_shields, self.has_slow_regen, self.has_healers, self._tick_flags = self._pool_paths
             self.facts = dataclasses.replace(self.facts, ally_healers="medivac" in self.task.type_bit_order)
         keep = None if mask is None else ~mask
         self._refresh(keep, tag_twice=True)
