@@ -48,17 +48,27 @@ def measure(batch: int, threads: int, seconds: float, task: str, device: str) ->
         env = make_env(task, batch, seed=0, device=device)
         gen = torch.Generator(device=env.device).manual_seed(1)
 
-        def one_step() -> None:
+        reset_s = [0.0]
+
+        def one_step() -> bool:
             res = env.step(random_actions(env.avail_actions(), gen))
             env.obs(), env.state()
             if bool(res.terminated.any()):
+                began = time.perf_counter()
                 env.reset(res.terminated)
+                reset_s[0] += time.perf_counter() - began
+                return True
+            return False
 
-        for _ in range(5):  # warm-up
-            one_step()
-        steps, start, cpu_start = 0, time.perf_counter(), time.process_time()
+        # warm-up, past the first partial reset: a compiled step and reset are each compiled by then
+        warm, resets = 0, 0
+        while warm < 5 or (resets == 0 and warm < 1000):
+            resets += one_step()
+            warm += 1
+        steps, resets, reset_s[0] = 0, 0, 0.0
+        start, cpu_start = time.perf_counter(), time.process_time()
         while time.perf_counter() - start < seconds or steps < 10:
-            one_step()
+            resets += one_step()
             steps += 1
         if device != "cpu":
             torch.cuda.synchronize()
@@ -68,7 +78,8 @@ def measure(batch: int, threads: int, seconds: float, task: str, device: str) ->
     from trama_cli.envs.sim import compiled_ticks
 
     return {"env_steps_per_s": steps * batch / elapsed, "ms_per_batched_step": 1000 * elapsed / steps,
-            "env_steps_per_cpu_s": steps * batch / cpu,
+            "env_steps_per_cpu_s": steps * batch / cpu, "ms_per_reset": 1000 * reset_s[0] / max(resets, 1),
+            "resets_per_step": resets / steps,
             "peak_rss_mib": peak_kib / 1024, "compiled": float(getattr(env, "compiled_mode", "off") != "off"),
             "compile_s": compiled_ticks.compile_seconds}
 
@@ -145,6 +156,7 @@ def compare_modes(args: argparse.Namespace, modes: list[str]) -> None:
                "--seconds", str(args.seconds), "--task", args.task, "--device", args.device]
         rates: dict[str, list[float]] = {m: [] for m in modes}
         compile_s: dict[str, list[float]] = {m: [] for m in modes}
+        reset_ms: dict[str, list[float]] = {m: [] for m in modes}
         for _ in range(args.pairs):
             for mode in modes:
                 env = {**os.environ, COMPILE_ENV: mode}
@@ -154,9 +166,12 @@ def compare_modes(args: argparse.Namespace, modes: list[str]) -> None:
                     raise SystemExit(f"env_throughput.py: the compiled simulator ({mode}) did not build here")
                 rates[mode].append(out["env_steps_per_s"])
                 compile_s[mode].append(out["compile_s"])
+                reset_ms[mode].append(out["ms_per_reset"])
         med = {m: statistics.median(v) for m, v in rates.items()}
         for mode, value in med.items():
             print(f"env_throughput,B={b} compile={mode},env_steps_per_s,{value:.0f},1/s")
+            # a partial reset (the envs that just ended), the part of a step the compiled reset speeds up
+            print(f"env_throughput,B={b} compile={mode},ms_per_reset,{statistics.median(reset_ms[mode]):.3f},ms")
             if mode != "off":
                 print(f"env_throughput,B={b} compile={mode},ratio_vs_eager,{value / med['off']:.2f},x")
                 print(f"env_throughput,B={b} compile={mode},compile_s_per_process,"

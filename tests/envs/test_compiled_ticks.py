@@ -18,8 +18,9 @@ from trama_cli.tasks import TASKS
 pytestmark = pytest.mark.filterwarnings("ignore::UserWarning")
 
 
-def play(env, steps: int, seed: int = 1) -> list[tuple[torch.Tensor, ...]]:
-    """Random available actions for `steps` steps, resetting every env once all have ended."""
+def play(env, steps: int, seed: int = 1, partial: bool = False) -> list[tuple[torch.Tensor, ...]]:
+    """Random available actions for `steps` steps, resetting every env once all have ended (the training
+    runner's rounds), or with `partial` each env as it ends (auto-reset, as the TorchRL wrapper does)."""
     g = torch.Generator().manual_seed(seed)
     env.reset()
     out = []
@@ -29,7 +30,11 @@ def play(env, steps: int, seed: int = 1) -> list[tuple[torch.Tensor, ...]]:
         result = env.step(actions)
         out.append((env.obs(), env.state(), env.avail_actions(), result.reward, result.terminated,
                     env.s.hp.clone(), env.s.pos.clone()))
-        if bool(result.terminated.all()):
+        if partial and bool(result.terminated.any()):
+            env.reset(result.terminated)
+            out.append((env.obs(), env.state(), env.avail_actions(), env.s.types.clone(), env.s.pos.clone(),
+                        env.s.max_reward.clone(), env.s.episodes.clone(), env.task_ids(), env.s.tagger.clone()))
+        elif bool(result.terminated.all()):
             env.reset()
     return out
 
@@ -55,16 +60,15 @@ def test_a_failed_compile_falls_back_to_the_eager_step_with_one_line(monkeypatch
     env = make_env("surcomb4", 4, 0, compiled="step")
     assert same(play(env, 30), reference)  # the same noise reached the eager fallback: the same episodes
     assert env.compiled_mode == "off"
-    lines = [line for line in capsys.readouterr().err.splitlines() if "compiled step" in line]
+    lines = [line for line in capsys.readouterr().err.splitlines() if "did not build" in line]
     assert len(lines) == 1 and "no C++ compiler found" in lines[0] and "more detail" not in lines[0]
 
 
 def branch_free_step_eagerly(env):
-    from trama_cli.envs.sim.env import advance
-
-    runner = compiled_ticks.StepRunner(advance, True)
-    runner._fn = advance  # the compiled step's code path, run eagerly: no compile
-    env._whole_step = runner
+    """The compiled step's and reset's code paths, run eagerly: no compile."""
+    for runner in (env._whole_step, env._whole_reset):
+        runner._fn = runner.graph
+    env._whole_step.want_compiled = True
     return env
 
 
@@ -75,6 +79,24 @@ def test_the_branch_free_step_plays_the_eager_steps_episodes_on_every_task(task,
     whole = branch_free_step_eagerly(make_env(task, 8, 3, compiled="off"))
     assert same(play(eager, 120), play(whole, 120))
     assert whole._whole_step.compiled  # it took the branch-free path
+    # each env reset as it ends: the reset's graph keeps the other envs' state, read-outs and enemy tags
+    assert same(play(eager, 150, seed=2, partial=True), play(whole, 150, seed=2, partial=True))
+    assert whole._whole_reset.compiled
+
+
+def test_the_branch_free_reset_draws_only_for_the_resetting_envs(monkeypatch):
+    """The compiled reset takes the eager reset's random numbers, no more: after the same resets both
+    generators are at the same point."""
+    monkeypatch.setattr(compiled_ticks, "_failed", None)
+    eager = make_env("surcomb4", 8, 5, compiled="off")
+    whole = branch_free_step_eagerly(make_env("surcomb4", 8, 5, compiled="off"))
+    mask = torch.tensor([False, True, False, False, True, False, False, False])
+    for env in (eager, whole):
+        env.reset(mask)
+        env.reset(torch.zeros(8, dtype=torch.bool))  # nobody resets: no draw at all
+    assert torch.equal(eager.gen.get_state(), whole.gen.get_state())
+    assert torch.equal(eager.obs(), whole.obs()) and torch.equal(eager.s.episodes, whole.s.episodes)
+    assert eager.s.episodes.tolist() == [1, 2, 1, 1, 2, 1, 1, 1]
 
 
 @pytest.mark.skipif(shutil.which("g++") is None and shutil.which("c++") is None, reason="no C++ compiler")
@@ -98,6 +120,25 @@ def test_the_compiled_step_plays_the_same_episodes_and_compiles_once(monkeypatch
     finally:
         torch._dynamo.config.error_on_recompile = False
     assert env._whole_step.compiled and compiled_ticks._failed is None
+    assert compiled_ticks.compile_seconds == compiled_once
+    assert same(first, reference[0]) and same(rest, reference[1])
+
+
+@pytest.mark.skipif(shutil.which("g++") is None and shutil.which("c++") is None, reason="no C++ compiler")
+def test_the_compiled_reset_plays_the_eager_resets_episodes_and_compiles_once(monkeypatch):
+    """Each env reset as it ends, compiled: one reset graph for any set of resetting envs."""
+    monkeypatch.setattr(compiled_ticks, "_failed", None)
+    eager = make_env("surcomb4", 4, 1, compiled="off")
+    reference = play(eager, 60, partial=True), play(eager, 100, seed=3, partial=True)
+    env = make_env("surcomb4", 4, 1, compiled="step")
+    first = play(env, 60, partial=True)
+    assert env._whole_reset.compiled and compiled_ticks._failed is None
+    compiled_once = compiled_ticks.compile_seconds
+    torch._dynamo.config.error_on_recompile = True
+    try:
+        rest = play(env, 100, seed=3, partial=True)
+    finally:
+        torch._dynamo.config.error_on_recompile = False
     assert compiled_ticks.compile_seconds == compiled_once
     assert same(first, reference[0]) and same(rest, reference[1])
 

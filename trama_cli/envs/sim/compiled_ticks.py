@@ -12,7 +12,8 @@ once per process (then inductor's on-disk cache makes later processes quick).
 
 `StepRunner` runs the whole step (env.py `advance`, which calls these dense ticks) as one compiled graph when
 asked (TRAMA_SIM_COMPILE=1, or `make_env(..., compiled="step")`) and it builds, else (no C++ compiler, an
-inductor error) eagerly, with one warning line.
+inductor error) eagerly, with one warning line. The same switch compiles the reset of the envs that just ended
+(env.py `renew`, after its random draws: spawn.py `spawn_draws`), one graph over all B envs for any of them.
 """
 
 from __future__ import annotations
@@ -147,17 +148,21 @@ compile_seconds = 0.0  # time this process spent compiling the ticks (the first 
 
 
 class StepRunner:
-    """Runs `advance` (env.py: one whole agent step) compiled as one graph, else eagerly; `compiled` says which
-    ran last. The eager fallback gets the same visit-order noise, so a failed compile changes no episode."""
+    """Runs one whole-batch function of the simulator (env.py: `advance`, one agent step, or `renew`, a reset)
+    compiled as one graph, else eagerly; `compiled` says which ran last. `graph` is what gets compiled, `eager`
+    what runs without a compiler; both take the same arguments, the random numbers already drawn, so a failed
+    compile changes no episode."""
 
-    def __init__(self, advance: Callable[..., tuple], want_compiled: bool) -> None:
-        self.advance = advance
+    def __init__(self, graph: Callable[..., tuple | None], want_compiled: bool, eager: Callable[..., tuple | None] | None = None,
+                 name: str = "step") -> None:
+        self.graph = graph
+        self.eager = graph if eager is None else eager
         self.want_compiled = want_compiled
+        self.name = name
         self.compiled = False
-        self._fn: Callable[..., tuple] | None = None
+        self._fn: Callable[..., tuple | None] | None = None
 
-    def __call__(self, env: object, actions: torch.Tensor, noise: torch.Tensor | torch.Generator,
-                 branch_free: bool) -> tuple:
+    def __call__(self, env: object, *args: object) -> tuple | None:
         global _failed, compile_seconds
         if _failed is None:
             if self._fn is None:
@@ -166,15 +171,16 @@ class StepRunner:
                 inductor_config.compile_threads = 1
                 # cpp_wrapper: the graph's ~40 kernel calls from C++, not from a generated Python function
                 # (~15% of a step at B = 8; the same kernels, so the same numbers).
-                self._fn = torch.compile(self.advance, dynamic=False, fullgraph=True, options={"cpp_wrapper": True})
-            key = ("step", tuple(env.s.pos.shape), env.ticks_per_step, env._tick_flags, env.grid is None)
+                self._fn = torch.compile(self.graph, dynamic=False, fullgraph=True, options={"cpp_wrapper": True})
+            key = (self.name, tuple(env.s.pos.shape), env.ticks_per_step, env._tick_flags, env.grid is None)
             start = time.perf_counter()
             try:
-                out = self._fn(env, actions, noise, True)
+                out = self._fn(env, *args)
             except Exception as err:  # noqa: BLE001 - no compiler, an inductor bug: fall back, say why once
                 _failed = f"{type(err).__name__}: {str(err).strip().splitlines()[0] if str(err).strip() else ''}"
-                print(f"trama: the simulator's compiled step did not build ({_failed[:200]}); running it "
-                      f"eagerly (same results, slower; unset {COMPILE_ENV} to skip the attempt)", file=sys.stderr)
+                print(f"trama: the simulator's compiled {self.name} did not build ({_failed[:200]}); running the "
+                      f"simulator eagerly (same results, slower; unset {COMPILE_ENV} to skip the attempt)",
+                      file=sys.stderr)
             else:
                 if key not in _built:
                     _built.add(key)
@@ -182,4 +188,4 @@ class StepRunner:
                 self.compiled = True
                 return out
         self.compiled = False
-        return self.advance(env, actions, noise, False)
+        return self.eager(env, *args)

@@ -26,7 +26,16 @@ from trama_cli.envs.sim.dynamics import (
 )
 from trama_cli.envs.sim.enemy_ai import enemy_orders
 from trama_cli.envs.sim.features import make_layout, observe, ranges, unit_facts
-from trama_cli.envs.sim.spawn import Spawn, draw_spawn, full_health, unit_pool
+from trama_cli.envs.sim.spawn import (
+    Spawn,
+    SpawnDraws,
+    draw_spawn,
+    full_health,
+    spawn_constants,
+    spawn_draws,
+    spawn_from_draws,
+    unit_pool,
+)
 from trama_cli.envs.sim.state import MOVE, NO_ORDER, TARGET, SimState, unit_stats
 from trama_cli.envs.sim.units import TYPE_ID, UNIT_NAMES, UNITS, unit_table
 from trama_cli.tasks import FixedTeams, Task
@@ -78,7 +87,9 @@ class SimEnv:
         self.device = torch.device(device)
         self.validate_actions = validate_actions
         self.ticks_per_step = ticks_per_step
-        self._whole_step = StepRunner(advance, compile_mode(compiled) == "step")  # compiled_ticks.py
+        # compiled_ticks.py: the step, and the reset's work after its random draws, each as one compiled graph
+        self._whole_step = StepRunner(_branch_free_step, compile_mode(compiled) == "step", eager=_eager_step)
+        self._whole_reset = StepRunner(renew, True, name="reset")
         self.gen = torch.Generator(device=self.device).manual_seed(seed)
         self.table = unit_table(self.device)
         self.layout = make_layout(task, gate, self.device)
@@ -98,8 +109,9 @@ class SimEnv:
         self.move_vectors = torch.tensor(_MOVE_VECTORS, device=self.device) * MOVE_AMOUNT
         self.pairs = Pairs.build(task.n_agents + task.n_enemies, self.device)
         self.env_info = _env_info(task)
+        self._spawn_consts = spawn_constants(task, self.device)
         self.s = self._blank(n_envs)
-        self.reset()
+        self._reset_eager(None)  # the first reset always eagerly: it creates the read-out caches
 
     @classmethod
     def from_units(cls, task: Task, units: Sequence[Unit] | Sequence[Sequence[Unit]], seed: int = 0,
@@ -134,31 +146,61 @@ class SimEnv:
 
     # ------------------------------------------------------------------ protocol
     def reset(self, mask: torch.Tensor | None = None) -> None:
+        """New episodes in every env, or where mask [B] is True (the others keep theirs)."""
+        # Compiled: the resets of envs as they end (auto-reset wrappers, benchmarks), where a reset comes every
+        # few steps. A reset of every env (the training runner's rounds) comes once per round: eager.
+        if self._whole_step.want_compiled and self.fixed_spawn is None and mask is not None:
+            self._reset_compiled(mask)
+        else:
+            self._reset_eager(mask)
+
+    def _reset_eager(self, mask: torch.Tensor | None) -> None:
         rows = torch.arange(self.n_envs, device=self.device) if mask is None else mask.nonzero().squeeze(1)
         if rows.numel() == 0:
             return
         spawn = self._spawn(rows)
         fresh = self._fresh(spawn, rows)
         self.s.assign(rows, fresh)
+        self._derive(self._whole_step.want_compiled)
+        keep = None if mask is None else ~mask
+        self._refresh(keep, tag_twice=True)
+
+    def _reset_compiled(self, mask: torch.Tensor | None) -> None:
+        """The eager reset's episodes from one compiled graph over all B envs (`renew`): the random numbers are
+        drawn first, from the same generator in the same order, for the resetting envs only."""
+        rows = torch.arange(self.n_envs, device=self.device) if mask is None else mask.nonzero().squeeze(1)
+        if rows.numel() == 0:
+            return
+        draws = spawn_draws(self.task, rows.numel(), self.gen).padded(rows, self.n_envs)
+        a = self.task.n_agents
+        # reset's two observations each draw an enemy-tag visit order over all B envs (features.observe)
+        noise = (tuple(torch.rand(self.n_envs, a, generator=self.gen, device=self.device) for _ in range(2))
+                 if self.layout.gate != "none" else self.gen)
+        resetting = torch.ones(self.n_envs, dtype=torch.bool, device=self.device) if mask is None else mask.bool()
+        self._whole_reset(self, resetting, draws, noise)
+
+    def _derive(self, pool_paths: bool) -> None:
+        """What follows from the units' types after a reset: their stats, pairs, ranges and read-out facts, and
+        which optional paths a step takes. pool_paths (the compiled step): those of the task's unit pool."""
         self.st = unit_stats(self.table, self.s.types)
         self.pairs.set_units(self.st)
+        self.sight, self.shoot = ranges(self.task, self.st)
+        if pool_paths:
+            # Which optional paths a step takes must not change from reset to reset, or every new mix of units
+            # would recompile the step: take each path some unit of the task's pool needs. A path with none of
+            # its units present changes nothing (the tests hold the episodes equal to the eager ones), and one
+            # that no unit of the pool needs is never taken eagerly either.
+            self.has_shields, self.has_slow_regen, self.has_healers, self._tick_flags = self._pool_paths
+            self.facts = unit_facts(self.layout, self.st, self.s.types,
+                                    ally_healers="medivac" in self.task.type_bit_order)
+            return
         self.has_shields = bool((self.st.shield > 0).any())
         self.has_slow_regen = bool((self.st.zerg | self.st.healer).any())
         self.has_healers = bool(self.st.healer[:, self.task.n_agents:].any())
         # which of the ticks' optional paths these units can take (compiled_ticks.py): splash, bursts, heals
         self._tick_flags = (bool((self.st.splash > 0).any()), bool((self.st.splash == 2).any()),
                             bool(self.st.healer.any()))
-        self.sight, self.shoot = ranges(self.task, self.st)
         self.facts = unit_facts(self.layout, self.st, self.s.types)
-        if self._whole_step.want_compiled:
-            # Which optional paths a step takes must not change from reset to reset, or every new mix of units
-            # would recompile the step: take each path some unit of the task's pool needs. A path with none of
-            # its units present changes nothing (the tests hold the episodes equal to the eager ones), and one
-            # that no unit of the pool needs is never taken eagerly either.
-            self.has_shields, self.has_slow_regen, self.has_healers, self._tick_flags = self._pool_paths
-            self.facts = dataclasses.replace(self.facts, ally_healers="medivac" in self.task.type_bit_order)
-        keep = None if mask is None else ~mask
-        self._refresh(keep, tag_twice=True)
 
     def step(self, actions: torch.Tensor) -> StepResult:
         a = self.task.n_agents
@@ -172,7 +214,7 @@ class SimEnv:
             # same point of its sequence, so the compiled graph needs no generator.
             noise = (torch.rand(self.n_envs, a, generator=self.gen, device=self.device)
                      if self.layout.gate != "none" else self.gen)
-            reward, terminated, info = self._whole_step(self, actions, noise, True)
+            reward, terminated, info = self._whole_step(self, actions, noise)
         else:
             reward, terminated, info = advance(self, actions, self.gen, False)
         return StepResult(reward=reward, terminated=terminated, info=info)
@@ -237,21 +279,24 @@ class SimEnv:
                         last_action=torch.full((n, a), -1, dtype=torch.long, device=dev),
                         tagger=torch.full((n, e), -1, dtype=torch.long, device=dev))
 
-    def _fresh(self, spawn: Spawn, rows: torch.Tensor) -> SimState:
-        fresh = self._blank(rows.numel())
+    def _fresh(self, spawn: Spawn, rows: torch.Tensor | None) -> SimState:
+        """New episodes' state from `spawn`, for the envs at rows [N] (None: every env, in order)."""
+        episodes = self.s.episodes if rows is None else self.s.episodes[rows]
+        max_reward = self.s.max_reward if rows is None else self.s.max_reward[rows]
+        fresh = self._blank(spawn.types.shape[0])
         for name in ("types", "pos", "hp", "shield", "energy", "cooldown", "task_id"):
             setattr(fresh, name, getattr(spawn, name))
         fresh.alive = spawn.hp > 0
         fresh.dead_counted = ~fresh.alive
         fresh.order_point = spawn.pos.clone()
-        first = self.s.episodes[rows] == 0  # SMACv2 fixes max_reward at each env's first reset
+        first = episodes == 0  # SMACv2 fixes max_reward at each env's first reset
         fresh.max_reward = torch.where(first, rewards.max_reward(self.table, spawn.types, self.task.n_agents),
-                                       self.s.max_reward[rows])
-        fresh.episodes = self.s.episodes[rows] + 1
+                                       max_reward)
+        fresh.episodes = episodes + 1
         return fresh
 
     def _refresh(self, keep: torch.Tensor | None, tag_twice: bool,
-                 gen: torch.Generator | torch.Tensor | None = None) -> None:
+                 gen: torch.Generator | torch.Tensor | tuple[torch.Tensor, torch.Tensor] | None = None) -> None:
         """Recompute obs/state/avail once; rows where keep [B] is True keep their cache and tags."""
         old_tagger = self.s.tagger.clone()
         a = self.task.n_agents
@@ -349,6 +394,31 @@ def advance(env: SimEnv, actions: torch.Tensor, gen: torch.Generator | torch.Ten
     info = {"battle_won": s.battle_won.clone(), "dead_allies": (~s.alive[:, :a]).sum(1),
             "dead_enemies": (~s.alive[:, a:]).sum(1), "episode_limit": s.timed_out.clone()}
     return reward, s.terminated.clone(), info
+
+def _branch_free_step(env: SimEnv, actions: torch.Tensor, noise: torch.Tensor | torch.Generator) -> tuple:
+    """`advance` as the compiled step runs it (one graph, no value-dependent branch)."""
+    return advance(env, actions, noise, True)
+
+
+def _eager_step(env: SimEnv, actions: torch.Tensor, noise: torch.Tensor | torch.Generator) -> tuple:
+    """`advance` as the compiled step's eager fallback runs it, on the same visit-order noise."""
+    return advance(env, actions, noise, False)
+
+
+def renew(env: SimEnv, resetting: torch.Tensor, draws: SpawnDraws,
+          noise: tuple[torch.Tensor, torch.Tensor] | torch.Generator) -> None:
+    """The compiled reset (compiled_ticks.py): new episodes where resetting [B] is True, from `draws` (padded to
+    B rows, `SpawnDraws.padded`) and reset's two enemy-tag visit orders `noise`, drawn beforehand. Branch-free
+    and over every env, so one graph serves every reset: the other envs' spawn is computed and discarded, and
+    their state and read-outs are kept by `where`; the numbers are the eager reset's."""
+    s = env.s
+    fresh = env._fresh(spawn_from_draws(env.task, draws, env.table, env._spawn_consts), None)
+    for f in fields(s):
+        old = getattr(s, f.name)
+        setattr(s, f.name, torch.where(resetting.view(-1, *([1] * (old.dim() - 1))), getattr(fresh, f.name), old))
+    env._derive(pool_paths=True)
+    env._refresh(~resetting, tag_twice=True, gen=noise)
+
 
 def _env_info(task: Task) -> dict[str, object]:
     bits = [f"type_{i}" for i in range(task.unit_type_bits)]

@@ -68,9 +68,13 @@ def make_layout(task: Task, gate: str, device: torch.device) -> Layout:
                   torch.arange(task.n_actions, device=device))
 
 
-def unit_facts(lay: Layout, st: UnitTable, types: torch.Tensor) -> UnitFacts:
+def unit_facts(lay: Layout, st: UnitTable, types: torch.Tensor, ally_healers: bool | None = None) -> UnitFacts:
+    """ally_healers: whether allies may heal (the heal-target actions' path), if the caller fixes it (the
+    compiled step takes it from the task's unit pool); None: whether some ally is a healer now."""
+    if ally_healers is None:
+        ally_healers = bool(st.healer[:, :lay.n_agents].any())
     return UnitFacts(bits=lay.type_bits[types], shielded=st.shield > 0, shield_den=st.shield.clamp(min=1e-6),
-                     ally_healers=bool(st.healer[:, :lay.n_agents].any()),
+                     ally_healers=ally_healers,
                      zero=torch.zeros((), device=types.device))
 
 
@@ -155,12 +159,13 @@ def enemy_gate(s: SimState, lay: Layout, sight_a: torch.Tensor, d_ae: torch.Tens
 
 
 def observe(s: SimState, st: UnitTable, lay: Layout, facts: UnitFacts, sight: torch.Tensor, shoot: torch.Tensor,
-            grid: torch.Tensor | None, gen: torch.Generator | torch.Tensor, off: torch.Tensor,
-            tag_twice: bool = False) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+            grid: torch.Tensor | None, gen: torch.Generator | torch.Tensor | tuple[torch.Tensor, torch.Tensor],
+            off: torch.Tensor, tag_twice: bool = False) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """(obs [B, A, obs], state [B, state], avail [B, A, n]) of the current state.
 
     off [B, A, U, 3]: agent_offsets(s.pos) (dist, dx, dy). tag_twice: after reset SMACv2 calls
-    get_obs() twice (reset's own call, then the runner's); the first call's tags reach the second.
+    get_obs() twice (reset's own call, then the runner's); the first call's tags reach the second. `gen`: the
+    generator, or the visit-order noise drawn from it beforehand, two of them (a tuple) with tag_twice.
     """
     a, e = lay.n_agents, lay.n_enemies
     dist = off[..., 0]  # [B, A, U]
@@ -190,9 +195,10 @@ def observe(s: SimState, st: UnitTable, lay: Layout, facts: UnitFacts, sight: to
     visible = in_sight[:, :, a:]
     if lay.gate != "none":
         near_e = near[:, :, a:]
+        first, second = gen if isinstance(gen, tuple) else (gen, gen)
         if tag_twice:
-            enemy_gate(s, lay, sr, dist[:, :, a:], gen, near_e)
-        visible = visible & enemy_gate(s, lay, sr, dist[:, :, a:], gen, near_e)
+            enemy_gate(s, lay, sr, dist[:, :, a:], first, near_e)
+        visible = visible & enemy_gate(s, lay, sr, dist[:, :, a:], second, near_e)
     vis = visible.float()
     rows = obs[..., 4:start_a].unflatten(-1, (e, fe))
     n_slots = lay.n_actions - 6
