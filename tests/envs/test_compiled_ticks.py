@@ -194,3 +194,29 @@ def test_the_compiled_step_takes_the_optional_paths_its_task_can_need_and_no_oth
     assert flags["surcomb4"] == (True, False, False)  # stalkers, zealots, colossi
     assert any(f[1] for f in flags.values()) and any(f[2] for f in flags.values())
     assert any(f == (False, False, False) for f in flags.values())
+
+
+@pytest.mark.parametrize("task", list(TASKS))
+def test_the_compiled_steps_observation_by_blocks_equals_the_in_place_one(task, monkeypatch):
+    """While compiling, observe concatenates the observation's blocks (`_obs_by_cat`) instead of writing them
+    into slices; run eagerly both ways on states mid-episode (deaths, tags, medivac slots), the same floats."""
+    from dataclasses import fields
+
+    from trama_cli.envs.sim import features
+    from trama_cli.envs.sim.dynamics import agent_offsets
+    from trama_cli.envs.sim.state import SimState
+
+    env = make_env(task, 8, 4, compiled="off")
+    play(env, 25)
+    noise = torch.rand(8, env.task.n_agents, generator=torch.Generator().manual_seed(0))
+
+    def observe(compiling: bool) -> tuple[torch.Tensor, ...]:
+        monkeypatch.setattr(features.torch.compiler, "is_compiling", lambda: compiling)
+        s = SimState(**{f.name: getattr(env.s, f.name).clone() for f in fields(env.s)})
+        off = agent_offsets(s.pos, env.task.n_agents)
+        out = features.observe(s, env.st, env.layout, env.facts, env.sight, env.shoot, env.grid, noise, off)
+        return (*out, s.tagger)
+
+    by_blocks, in_place = observe(True), observe(False)
+    assert all(torch.equal(x, y) for x, y in zip(by_blocks, in_place, strict=True))
+    assert by_blocks[0].abs().sum() > 0

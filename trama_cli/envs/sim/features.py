@@ -183,15 +183,7 @@ def observe(s: SimState, st: UnitTable, lay: Layout, facts: UnitFacts, sight: to
         feat_a = _unit_rows(hp[:, :a], sh[:, :a], bits[:, :a], lay.shield_ally)
         feat_e = _unit_rows(hp[:, a:], sh[:, a:], bits[:, a:], lay.shield_enemy)
 
-    # Every block is written straight into one preallocated obs tensor (no stack/cat copies).
     b = s.hp.shape[0]
-    t = lay.type_bits.shape[1]
-    fe, fa = 5 + lay.shield_enemy + t, 5 + lay.shield_ally + t
-    start_a = 4 + e * fe
-    obs = torch.empty(b, a, start_a + (a - 1) * fa + 1 + lay.shield_ally + 2 * lay.own_pos + t, device=s.hp.device)
-    obs[..., :4] = avail[..., 2:6]  # move bits (all False for a dead agent)
-
-    # Enemy rows [B, A, E, fe]: shootable, dist, dx, dy (/ sight), health, [shield], type bits.
     visible = in_sight[:, :, a:]
     if lay.gate != "none":
         near_e = near[:, :, a:]
@@ -200,37 +192,77 @@ def observe(s: SimState, st: UnitTable, lay: Layout, facts: UnitFacts, sight: to
             enemy_gate(s, lay, sr, dist[:, :, a:], first, near_e)
         visible = visible & enemy_gate(s, lay, sr, dist[:, :, a:], second, near_e)
     vis = visible.float()
+    k = min(e, lay.n_actions - 6)  # a medivac's slot e is the heal bit of ally e; slots past the end read 0
+    # Ally rows for the other agents in increasing index: `others_of_u` picks the off-diagonal (agent, other) pairs.
+    seen_f = in_sight.flatten(1, 2).index_select(1, lay.others_of_u).view(b, a, a - 1).float()
+    off_aa = off.flatten(1, 2).index_select(1, lay.others_of_u).view(b, a, a - 1, 3)
+    others_feat = feat_a.index_select(1, lay.others_j).view(b, a, a - 1, feat_a.shape[-1])
+    live = alive_a.float().unsqueeze(-1)
+    if torch.compiler.is_compiling():
+        obs = _obs_by_cat(lay, avail, vis, k, off[:, :, a:], sr, feat_e, seen_f, off_aa, others_feat, feat_a, live,
+                          s.pos[:, :a])
+    else:
+        obs = _obs_in_place(lay, avail, vis, k, off[:, :, a:], sr, feat_e, seen_f, off_aa, others_feat, feat_a,
+                            live, s.pos[:, :a])
+    return obs, state_vector(s, st, lay, feat_a, feat_e), avail
+
+
+def _obs_in_place(lay: Layout, avail: torch.Tensor, vis: torch.Tensor, k: int, off_ae: torch.Tensor,
+                  sr: torch.Tensor, feat_e: torch.Tensor, seen_f: torch.Tensor, off_aa: torch.Tensor,
+                  others_feat: torch.Tensor, feat_a: torch.Tensor, live: torch.Tensor, pos_a: torch.Tensor
+                  ) -> torch.Tensor:
+    """The observation [B, A, obs], every block written straight into one preallocated tensor (eagerly, no
+    stack or cat copies): move bits; enemy rows [B, A, E, fe] (shootable, dist, dx, dy / sight, health,
+    [shield], type bits); ally rows [B, A, A-1, fa] (visible, dist, dx, dy / sight, health, [shield], type bits);
+    own features (health, [shield], [x / 32, y / 32], type bits; zeros for a dead agent)."""
+    b, a, e = vis.shape
+    t = lay.type_bits.shape[1]
+    fe, fa = 5 + lay.shield_enemy + t, 5 + lay.shield_ally + t
+    start_a = 4 + e * fe
+    obs = torch.empty(b, a, start_a + (a - 1) * fa + 1 + lay.shield_ally + 2 * lay.own_pos + t, device=vis.device)
+    obs[..., :4] = avail[..., 2:6]  # move bits (all False for a dead agent)
     rows = obs[..., 4:start_a].unflatten(-1, (e, fe))
-    n_slots = lay.n_actions - 6
-    k = min(e, n_slots)  # a medivac's slot e is the heal bit of ally e; slots past the end read 0
     mul_into(avail[..., 6:6 + k], vis[..., :k], rows[..., :k, 0])
     if k < e:
         rows[..., k:, 0] = 0.0
-    mul_into(off[:, :, a:], (vis / sr).unsqueeze(-1), rows[..., 1:4])
+    mul_into(off_ae, (vis / sr).unsqueeze(-1), rows[..., 1:4])
     mul_into(feat_e.unsqueeze(1), vis.unsqueeze(-1), rows[..., 4:])
-
-    # Ally rows [B, A, A-1, fa] for the other agents in increasing index: visible, dist, dx, dy,
-    # health, [shield], type bits. `others_of_u` picks the off-diagonal (agent, other) pairs.
-    seen = in_sight.flatten(1, 2).index_select(1, lay.others_of_u).view(b, a, a - 1)
-    seen_f = seen.float()
     rows = obs[..., start_a:start_a + (a - 1) * fa].unflatten(-1, (a - 1, fa))
     rows[..., 0] = seen_f
-    off_aa = off.flatten(1, 2).index_select(1, lay.others_of_u).view(b, a, a - 1, 3)
     mul_into(off_aa, (seen_f / sr).unsqueeze(-1), rows[..., 1:4])
-    others_feat = feat_a.index_select(1, lay.others_j).view(b, a, a - 1, feat_a.shape[-1])
     mul_into(others_feat, seen_f.unsqueeze(-1), rows[..., 4:])
-
-    # Own features: health, [shield], [x / 32, y / 32], type bits; zeros for a dead agent.
-    live = alive_a.float().unsqueeze(-1)
     col = start_a + (a - 1) * fa
     if lay.own_pos:
         n = 1 + lay.shield_ally
         mul_into(feat_a[..., :n], live, obs[..., col:col + n])
-        mul_into(s.pos[:, :a], live / MAX_DISTANCE, obs[..., col + n:col + n + 2])
+        mul_into(pos_a, live / MAX_DISTANCE, obs[..., col + n:col + n + 2])
         mul_into(feat_a[..., n:], live, obs[..., col + n + 2:])
     else:
         mul_into(feat_a, live, obs[..., col:])
-    return obs, state_vector(s, st, lay, feat_a, feat_e), avail
+    return obs
+
+
+def _obs_by_cat(lay: Layout, avail: torch.Tensor, vis: torch.Tensor, k: int, off_ae: torch.Tensor,
+                sr: torch.Tensor, feat_e: torch.Tensor, seen_f: torch.Tensor, off_aa: torch.Tensor,
+                others_feat: torch.Tensor, feat_a: torch.Tensor, live: torch.Tensor, pos_a: torch.Tensor
+                ) -> torch.Tensor:
+    """`_obs_in_place`'s observation as concatenated blocks, for the compiled step: inductor turns a chain of
+    slice writes into one kernel that tests every slice for every element (most of a compiled step at B = 64),
+    and a concatenation into one per block. The same products, so the same floats."""
+    b, a, e = vis.shape
+    shootable = avail[..., 6:6 + k] * vis[..., :k]
+    if k < e:
+        shootable = torch.cat([shootable, vis.new_zeros(b, a, e - k)], -1)
+    enemy = torch.cat([shootable.unsqueeze(-1), off_ae * (vis / sr).unsqueeze(-1),
+                       feat_e.unsqueeze(1) * vis.unsqueeze(-1)], -1)
+    ally = torch.cat([seen_f.unsqueeze(-1), off_aa * (seen_f / sr).unsqueeze(-1),
+                      others_feat * seen_f.unsqueeze(-1)], -1)
+    if lay.own_pos:
+        n = 1 + lay.shield_ally
+        own = [feat_a[..., :n] * live, pos_a * (live / MAX_DISTANCE), feat_a[..., n:] * live]
+    else:
+        own = [feat_a * live]
+    return torch.cat([avail[..., 2:6].float(), enemy.flatten(2), ally.flatten(2), *own], -1)
 
 
 def state_vector(s: SimState, st: UnitTable, lay: Layout, feat_a: torch.Tensor, feat_e: torch.Tensor) -> torch.Tensor:
