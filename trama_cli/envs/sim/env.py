@@ -165,10 +165,10 @@ class SimEnv:
         keep = None if mask is None else ~mask
         self._refresh(keep, tag_twice=True)
 
-    def _reset_compiled(self, mask: torch.Tensor | None) -> None:
+    def _reset_compiled(self, mask: torch.Tensor) -> None:
         """The eager reset's episodes from one compiled graph over all B envs (`renew`): the random numbers are
         drawn first, from the same generator in the same order, for the resetting envs only."""
-        rows = torch.arange(self.n_envs, device=self.device) if mask is None else mask.nonzero().squeeze(1)
+        rows = mask.nonzero().squeeze(1)
         if rows.numel() == 0:
             return
         draws = spawn_draws(self.task, rows.numel(), self.gen).padded(rows, self.n_envs)
@@ -176,8 +176,7 @@ class SimEnv:
         # reset's two observations each draw an enemy-tag visit order over all B envs (features.observe)
         noise = (tuple(torch.rand(self.n_envs, a, generator=self.gen, device=self.device) for _ in range(2))
                  if self.layout.gate != "none" else self.gen)
-        resetting = torch.ones(self.n_envs, dtype=torch.bool, device=self.device) if mask is None else mask.bool()
-        self._whole_reset(self, resetting, draws, noise)
+        self._whole_reset(self, mask.bool(), draws, noise)
 
     def _derive(self, pool_paths: bool) -> None:
         """What follows from the units' types after a reset: their stats, pairs, ranges and read-out facts, and
@@ -386,9 +385,7 @@ def advance(env: SimEnv, actions: torch.Tensor, gen: torch.Generator | torch.Ten
     tagger_dead = ~s.alive[:, :a].gather(1, s.tagger.clamp(min=0))
     s.tagger = torch.where(~s.alive[:, a:] | tagger_dead, -1, s.tagger)
     if frozen is not None:
-        for f in fields(s):
-            m = running.view(-1, *([1] * (getattr(s, f.name).dim() - 1)))
-            setattr(s, f.name, torch.where(m, getattr(s, f.name), getattr(frozen, f.name)))
+        s.keep_where(running, frozen)
     env._refresh(None if frozen is None else ~running, tag_twice=False, gen=gen)
     reward = torch.where(running, reward, 0.0)
     info = {"battle_won": s.battle_won.clone(), "dead_allies": (~s.alive[:, :a]).sum(1),
@@ -411,11 +408,7 @@ def renew(env: SimEnv, resetting: torch.Tensor, draws: SpawnDraws,
     B rows, `SpawnDraws.padded`) and reset's two enemy-tag visit orders `noise`, drawn beforehand. Branch-free
     and over every env, so one graph serves every reset: the other envs' spawn is computed and discarded, and
     their state and read-outs are kept by `where`; the numbers are the eager reset's."""
-    s = env.s
-    fresh = env._fresh(spawn_from_draws(env.task, draws, env.table, env._spawn_consts), None)
-    for f in fields(s):
-        old = getattr(s, f.name)
-        setattr(s, f.name, torch.where(resetting.view(-1, *([1] * (old.dim() - 1))), getattr(fresh, f.name), old))
+    env.s.keep_where(~resetting, env._fresh(spawn_from_draws(env.task, draws, env.table, env._spawn_consts), None))
     env._derive(pool_paths=True)
     env._refresh(~resetting, tag_twice=True, gen=noise)
 

@@ -152,9 +152,13 @@ def start_draws(task: Task, n: int, gen: torch.Generator) -> torch.Tensor | None
     enemy x, y: E - A each), group count 1, enemy groups E, diagonal keys 4, group offsets 4. None: fixed starts."""
     if task.starts is None:
         return None
+    return torch.cat([_rand(gen, n, w) for w in _start_widths(task)], 1)
+
+
+def _start_widths(task: Task) -> list[int]:
+    """The column widths of `start_draws`, in draw order."""
     a, e = task.n_agents, task.n_enemies
-    widths = [1, a, a, *([e - a, e - a] if e > a else []), 1, e, 4, 4]
-    return torch.cat([_rand(gen, n, w) for w in widths], 1)
+    return [1, a, a, *([e - a, e - a] if e > a else []), 1, e, 4, 4]
 
 
 def starts_from_draws(task: Task, u: torch.Tensor | None, n: int, device: torch.device,
@@ -170,8 +174,7 @@ def starts_from_draws(task: Task, u: torch.Tensor | None, n: int, device: torch.
         enemies = torch.tensor([[x, y] for _, x, y in teams.enemies], device=dev).expand(n, e, 2).clone()
         return allies, enemies, torch.zeros(n, dtype=torch.bool, device=dev)
     extra = e > a
-    widths = [1, a, a, *([e - a, e - a] if extra else []), 1, e, 4, 4]
-    cols = list(u.split(widths, 1))
+    cols = list(u.split(_start_widths(task), 1))
     u_reflect, u_ax, u_ay = cols[0].squeeze(1), cols[1], cols[2]
     u_groups, u_group, u_diag, u_t = cols[-4].squeeze(1), cols[-3], cols[-2], cols[-1]
     ratio = task.starts.dist_ratio

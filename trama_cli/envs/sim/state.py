@@ -40,6 +40,13 @@ class SimState:
         for f in fields(self):
             getattr(self, f.name)[idx] = getattr(other, f.name)
 
+    def keep_where(self, keep: torch.Tensor, other: SimState) -> None:
+        """Rows where keep [B] is True stay, the others become `other`'s rows (same B); new tensors, no write in
+        place, so it also runs inside the compiled step and reset."""
+        for f in fields(self):
+            mine = getattr(self, f.name)
+            setattr(self, f.name, torch.where(keep.view(-1, *([1] * (mine.dim() - 1))), mine, getattr(other, f.name)))
+
 
 def unit_stats(table: UnitTable, types: torch.Tensor) -> UnitTable:
     """The table gathered per unit: every field becomes [B, U]."""
