@@ -5,14 +5,19 @@ compiling is checked on one task, which is where inductor could still reorder fl
 
 from __future__ import annotations
 
+import os
 import shutil
+import subprocess
+import sys
 import warnings
+from pathlib import Path
 
 import pytest
 import torch
 
 from trama_cli.envs import make_env
-from trama_cli.envs.sim import compiled_ticks
+from trama_cli.envs.sim import aot_graphs, compiled_ticks
+from trama_cli.envs.sim import env as envmod
 from trama_cli.tasks import TASKS
 
 pytestmark = pytest.mark.filterwarnings("ignore::UserWarning")
@@ -49,12 +54,23 @@ def test_the_tasks_take_every_optional_path_of_the_ticks():
     assert splash and bursts and heals  # colossi, banelings and medivacs all appear in the test above
 
 
-def test_a_failed_compile_falls_back_to_the_eager_step_with_one_line(monkeypatch, capsys):
+@pytest.fixture(scope="module")
+def sim_cache(tmp_path_factory):
+    """One cache folder for this module's builds (each costs 30-60 s), empty at its start."""
+    with pytest.MonkeyPatch.context() as mp:
+        folder = tmp_path_factory.mktemp("sim-graphs")
+        mp.setenv(aot_graphs.CACHE_ENV, str(folder))
+        mp.setattr(compiled_ticks, "_loaded", {})
+        yield folder
+
+
+def test_a_failed_compile_falls_back_to_the_eager_step_with_one_line(monkeypatch, capsys, tmp_path):
     def broken(*args):
         raise RuntimeError("no C++ compiler found\nmore detail")
 
+    monkeypatch.setenv(aot_graphs.CACHE_ENV, str(tmp_path))
     monkeypatch.setattr(compiled_ticks, "_failed", None)
-    monkeypatch.setattr(torch, "compile", lambda fn, **kwargs: broken)
+    monkeypatch.setattr(aot_graphs, "build", broken)
     eager = make_env("surcomb4", 4, 0, compiled="off")
     reference = play(eager, 30)
     env = make_env("surcomb4", 4, 0, compiled="step")
@@ -62,12 +78,31 @@ def test_a_failed_compile_falls_back_to_the_eager_step_with_one_line(monkeypatch
     assert env.compiled_mode == "off"
     lines = [line for line in capsys.readouterr().err.splitlines() if "did not build" in line]
     assert len(lines) == 1 and "no C++ compiler found" in lines[0] and "more detail" not in lines[0]
+    assert not list(tmp_path.iterdir())
+
+
+def test_a_build_that_fails_half_way_leaves_no_package(monkeypatch, tmp_path):
+    """The package is written under another name and moved in place whole: a build that dies leaves nothing
+    that a later process would load."""
+    def dies(exported, package_path):
+        Path(package_path).write_bytes(b"half a package")
+        raise RuntimeError("killed")
+
+    monkeypatch.setenv(aot_graphs.CACHE_ENV, str(tmp_path))
+    monkeypatch.setattr(torch._inductor, "aoti_compile_and_package", dies)
+    env = make_env("surcomb4", 4, 0, compiled="off")
+    actions = torch.zeros(4, env.task.n_agents, dtype=torch.long)
+    noise = torch.zeros(4, env.task.n_agents)
+    path = aot_graphs.package_path(env, "step", (actions, noise))
+    with pytest.raises(RuntimeError, match="killed"):
+        aot_graphs.build(env, envmod._branch_free_step, "step", (actions, noise), path)
+    assert not list(tmp_path.iterdir())
 
 
 def branch_free_step_eagerly(env):
     """The compiled step's and reset's code paths, run eagerly: no compile."""
     for runner in (env._whole_step, env._whole_reset):
-        runner._fn = runner.graph
+        runner.build = lambda env, graph, name, args: graph
     env._whole_step.want_compiled = True
     return env
 
@@ -99,33 +134,35 @@ def test_the_branch_free_reset_draws_only_for_the_resetting_envs(monkeypatch):
     assert eager.s.episodes.tolist() == [1, 2, 1, 1, 2, 1, 1, 1]
 
 
-@pytest.mark.skipif(shutil.which("g++") is None and shutil.which("c++") is None, reason="no C++ compiler")
-def test_the_compiled_step_plays_the_same_episodes_and_compiles_once(monkeypatch):
+needs_compiler = pytest.mark.skipif(shutil.which("g++") is None and shutil.which("c++") is None,
+                                    reason="no C++ compiler")
+
+
+@needs_compiler
+def test_the_compiled_step_plays_the_same_episodes_built_once_then_loaded(sim_cache, monkeypatch):
     monkeypatch.setattr(compiled_ticks, "_failed", None)
     eager = make_env("surcomb4", 4, 0, compiled="off")
     reference = play(eager, 10), play(eager, 90)
     env = make_env("surcomb4", 4, 0, compiled="step")
-    before = compiled_ticks.compile_seconds
+    builds = compiled_ticks.builds
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         first = play(env, 10)
     assert env.compiled_mode == "step" and compiled_ticks._failed is None
-    # a training run's stderr stays clean: no dynamo warning about what it traces (the cached constants were one)
-    assert not [w for w in caught if "lru_cache" in str(w.message)]
-    compiled_once = compiled_ticks.compile_seconds
-    assert compiled_once > before
-    torch._dynamo.config.error_on_recompile = True
-    try:
-        rest = play(env, 90)
-    finally:
-        torch._dynamo.config.error_on_recompile = False
-    assert env._whole_step.compiled and compiled_ticks._failed is None
-    assert compiled_ticks.compile_seconds == compiled_once
+    assert compiled_ticks.builds == builds + 1 and len(list(sim_cache.glob("step-*.pt2"))) == 1
+    # a training run's stderr stays clean: no notice from export or AOTInductor
+    assert not [w for w in caught if "torch" in w.filename]
+    rest = play(env, 90)
     assert same(first, reference[0]) and same(rest, reference[1])
+    # another process (here: this one, its loaded graphs forgotten) loads the package and builds nothing
+    monkeypatch.setattr(compiled_ticks, "_loaded", {})
+    again = make_env("surcomb4", 4, 0, compiled="step")
+    assert same(play(again, 10), reference[0]) and again._whole_step.compiled
+    assert compiled_ticks.builds == builds + 1
 
 
-@pytest.mark.skipif(shutil.which("g++") is None and shutil.which("c++") is None, reason="no C++ compiler")
-def test_the_compiled_reset_plays_the_eager_resets_episodes_and_compiles_once(monkeypatch):
+@needs_compiler
+def test_the_compiled_reset_plays_the_eager_resets_episodes_from_one_graph(sim_cache, monkeypatch):
     """Each env reset as it ends, compiled: one reset graph for any set of resetting envs."""
     monkeypatch.setattr(compiled_ticks, "_failed", None)
     eager = make_env("surcomb4", 4, 1, compiled="off")
@@ -133,14 +170,59 @@ def test_the_compiled_reset_plays_the_eager_resets_episodes_and_compiles_once(mo
     env = make_env("surcomb4", 4, 1, compiled="step")
     first = play(env, 60, partial=True)
     assert env._whole_reset.compiled and compiled_ticks._failed is None
-    compiled_once = compiled_ticks.compile_seconds
-    torch._dynamo.config.error_on_recompile = True
-    try:
-        rest = play(env, 100, seed=3, partial=True)
-    finally:
-        torch._dynamo.config.error_on_recompile = False
-    assert compiled_ticks.compile_seconds == compiled_once
+    builds = compiled_ticks.builds
+    rest = play(env, 100, seed=3, partial=True)
+    assert compiled_ticks.builds == builds and len(list(sim_cache.glob("reset-*.pt2"))) == 1
     assert same(first, reference[0]) and same(rest, reference[1])
+
+
+@needs_compiler
+def test_auto_compiles_a_short_run_only_where_its_step_is_built(sim_cache, monkeypatch):
+    """Under "auto" a run too short to repay a build compiles its step when the package is in the cache."""
+    from trama_cli.config import Config
+    from trama_cli.learn.loop import compile_training_step
+
+    monkeypatch.delenv("TRAMA_SIM_COMPILE", raising=False)
+    cfg = Config(task="surcomb4", batch_envs=4)
+    fresh = make_env("surcomb3", 4, 0)
+    assert not fresh.compiled_step_built() and not compile_training_step(fresh, cfg, 20_000)
+    env = make_env("surcomb4", 4, 0, compiled="step")
+    play(env, 2)  # builds (or, after the test above, loads) the step
+    later = make_env("surcomb4", 4, 7)
+    assert later.compiled_step_built() and compile_training_step(later, cfg, 20_000)
+    assert later._whole_step.want_compiled
+
+
+def test_a_packages_name_is_the_same_in_every_process_and_follows_what_it_bakes_in(tmp_path):
+    """The name hashes the graph's constants (no set order, no address: two interpreters with other hash seeds
+    agree), its shapes and the simulator's source."""
+    code = ("import torch; from trama_cli.envs import make_env; from trama_cli.envs.sim import aot_graphs; "
+            "e = make_env('surcomb4', 8, 0, compiled='step'); "
+            "print(aot_graphs.package_key(e, 'step', (torch.zeros(8, 5, dtype=torch.long), torch.zeros(8, 5))))")
+    keys = {subprocess.run([sys.executable, "-c", code], env={**os.environ, "PYTHONHASHSEED": seed},
+                           capture_output=True, text=True, check=True).stdout.strip() for seed in ("1", "2")}
+    assert len(keys) == 1
+    args = (torch.zeros(8, 5, dtype=torch.long), torch.zeros(8, 5))
+    key = aot_graphs.package_key(make_env("surcomb4", 8, 0, compiled="step"), "step", args)
+    assert keys == {key}
+    assert aot_graphs.package_key(make_env("surcomb4", 8, 3, compiled="step"), "step", args) == key  # seed: no
+    assert aot_graphs.package_key(make_env("surcomb3", 8, 0, compiled="step"), "step", args) != key
+    assert aot_graphs.package_key(make_env("surcomb4", 8, 0, compiled="step", ticks_per_step=4), "step", args) != key
+    other_b = (torch.zeros(16, 5, dtype=torch.long), torch.zeros(16, 5))
+    assert aot_graphs.package_key(make_env("surcomb4", 16, 0, compiled="step"), "step", other_b) != key
+
+
+def test_a_packages_name_changes_with_the_simulators_source(monkeypatch, tmp_path):
+    hashed = {p.name for p in aot_graphs._source_files()}
+    assert {"dynamics.py", "features.py", "env.py", "spawn.py", "compiled_ticks.py", "tasks.py"} <= hashed
+    source = tmp_path / "dynamics.py"
+    source.write_text("a = 1\n")
+    monkeypatch.setattr(aot_graphs, "_source_files", lambda: iter([source]))
+    env = make_env("surcomb4", 4, 0, compiled="step")
+    args = (torch.zeros(4, 5, dtype=torch.long), torch.zeros(4, 5))
+    before = aot_graphs.package_key(env, "step", args)
+    source.write_text("a = 2\n")
+    assert aot_graphs.package_key(env, "step", args) != before
 
 
 def test_the_compile_mode_comes_from_the_option_or_the_environment(monkeypatch):
@@ -152,18 +234,21 @@ def test_the_compile_mode_comes_from_the_option_or_the_environment(monkeypatch):
         compiled_ticks.compile_mode("fast")
 
 
-def test_unset_means_auto_which_compiles_the_training_env_only_where_it_pays(monkeypatch):
+def test_unset_means_auto_which_compiles_the_training_env_only_where_it_pays(monkeypatch, tmp_path):
     """Unset, the mode is "auto": an env on its own runs eager; the training loop compiles the training env's
-    step at B <= 64 on the CPU with >= 50k steps left, and never elsewhere (nor when told 0)."""
+    step at B <= 64 on the CPU with >= 50k steps left (or with its step built already), and never elsewhere
+    (nor when told 0)."""
     from trama_cli.config import Config
     from trama_cli.envs import make_env
     from trama_cli.learn.loop import compile_training_step
 
     monkeypatch.delenv("TRAMA_SIM_COMPILE", raising=False)
+    monkeypatch.setenv(aot_graphs.CACHE_ENV, str(tmp_path))  # nothing built
     assert compiled_ticks.compile_mode() == "auto"
     pays = compiled_ticks.compiled_step_pays
     assert pays("auto", 8, "cpu", 50_000) and pays("auto", 64, "cpu", 10**6)
     assert not pays("auto", 65, "cpu", 10**6) and not pays("auto", 8, "cpu", 49_999)
+    assert pays("auto", 8, "cpu", 1_000, built=True) and not pays("auto", 65, "cpu", 1_000, built=True)
     assert not pays("auto", 8, "meta", 10**6) and not pays("off", 8, "cpu", 10**6) and not pays("step", 8, "cpu", 10**6)
     env = make_env("surcomb4", 8, 0)
     assert not env._whole_step.want_compiled  # on its own: eager

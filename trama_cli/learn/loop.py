@@ -72,7 +72,8 @@ def compile_training_step(env: object, cfg: Config, remaining_steps: int) -> boo
     from trama_cli.envs.sim import compiled_ticks
 
     mode = compiled_ticks.compile_mode()
-    if not compiled_ticks.compiled_step_pays(mode, cfg.batch_envs, env.device, remaining_steps):
+    built = mode == "auto" and remaining_steps < compiled_ticks.AUTO_MIN_STEPS and env.compiled_step_built()
+    if not compiled_ticks.compiled_step_pays(mode, cfg.batch_envs, env.device, remaining_steps, built):
         return False
     env.use_compiled_step()
     return True

@@ -1,5 +1,5 @@
-"""One agent step's game ticks as one compiled function (torch.compile, inductor's CPU code), bit for bit the
-ticks of dynamics.py.
+"""One agent step's game ticks as one compiled function (inductor's CPU code), bit for bit the ticks of
+dynamics.py, and the runner that compiles the whole step.
 
 At small B the eager ticks cost little arithmetic and many op dispatches (eight ticks of ~55 small ops each);
 compiled, a step's ticks are one call. The compiled function must trace without a graph break, so it is
@@ -7,13 +7,15 @@ branch-free where `dynamics.tick` branches on tensor values: every tick fires, h
 quantities (adding zeros and recomputing equal values where the eager tick skips them), and splash damage is
 dense over (attacker, victim) instead of over the firing attackers, accumulated attacker by attacker in the
 eager path's order, so every float sum is the same. Which optional paths exist (splash, baneling bursts,
-medivac heals) is static per reset and chosen by Python flags; each combination, B and unit count compiles
-once per process (then inductor's on-disk cache makes later processes quick).
+medivac heals) is static per reset and chosen by Python flags; each combination, B and unit count is a graph of
+its own.
 
 `StepRunner` runs the whole step (env.py `advance`, which calls these dense ticks) as one compiled graph when
 asked (TRAMA_SIM_COMPILE=1, or `make_env(..., compiled="step")`) and it builds, else (no C++ compiler, an
 inductor error) eagerly, with one warning line. The same switch compiles the reset of the envs that just ended
 (env.py `renew`, after its random draws: spawn.py `spawn_draws`), one graph over all B envs for any of them.
+The graphs are built ahead of time, once per machine and code version, and loaded from disk after that
+(aot_graphs.py).
 """
 
 from __future__ import annotations
@@ -22,9 +24,11 @@ import os
 import sys
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 import torch
 
+from trama_cli.envs.sim import aot_graphs
 from trama_cli.envs.sim import units as U
 from trama_cli.envs.sim.dynamics import Live, Pairs, Plan, apply_damage, tick, walk
 from trama_cli.envs.sim.state import SimState
@@ -114,10 +118,10 @@ def eager_ticks(s: SimState, st: UnitTable, p: Plan, pairs: Pairs, grid: torch.T
 
 
 COMPILE_MODES = ("off", "step", "auto")
-# "auto": where the compile repays itself. Measured (README, "Measured"): 2.2x the eager step at B=8, 1.2x at 64,
-# slower at 512; a whole 60k-step QPLEX run 1.10x faster with ~5 s of compiling (inductor's cache warm, 30-100 s
-# cold), a 30k one even. So: the training env at B <= 64 on the CPU, in a run with >= 50k steps left; never the
-# test env (it steps a few dozen times per test round).
+# "auto": where the compiled step repays itself. It runs 2-4x the eager step at B=8, 1.2-1.9x at 64, slower at
+# 512 (README, "Measured"). Building its package costs 30-60 s once per machine and code version (aot_graphs.py),
+# loading a built one ~0.05 s. So: the training env at B <= 64 on the CPU, in a run with >= 50k steps left (where
+# a build repays itself) or whose package is already built; never the test env (a few dozen steps per round).
 AUTO_MAX_BATCH = 64
 AUTO_MIN_STEPS = 50_000
 
@@ -136,22 +140,39 @@ def compile_mode(setting: str | None = None) -> str:
     return mode
 
 
-def compiled_step_pays(mode: str, batch: int, device: torch.device | str, remaining_steps: int) -> bool:
-    """Whether the training loop should compile its training env's step under `mode` (see AUTO_*)."""
+def compiled_step_pays(mode: str, batch: int, device: torch.device | str, remaining_steps: int,
+                       built: bool = False) -> bool:
+    """Whether the training loop should compile its training env's step under `mode` (see AUTO_*); `built`:
+    the step's package is already in the cache."""
     return (mode == "auto" and torch.device(device).type == "cpu" and batch <= AUTO_MAX_BATCH
-            and remaining_steps >= AUTO_MIN_STEPS)
+            and (built or remaining_steps >= AUTO_MIN_STEPS))
 
 
 _failed: str | None = None  # why compiling failed in this process (then every env runs eager)
-_built: set[tuple] = set()  # the shapes and flags compiled so far
-compile_seconds = 0.0  # time this process spent compiling the ticks (the first call of each shape)
+_loaded: dict[Path, aot_graphs.Loaded] = {}  # the packages this process has loaded, by path
+compile_seconds = 0.0  # time this process spent building or loading compiled graphs
+builds = 0  # packages this process built (the others came from the cache)
+
+
+def _package(env: object, graph: Callable[..., tuple | None], name: str, args: tuple) -> aot_graphs.Loaded:
+    """The built graph for this env's task, B and flags: from this process, else the disk cache, else built."""
+    global compile_seconds, builds
+    start = time.perf_counter()
+    path = aot_graphs.package_path(env, name, args)
+    if path not in _loaded:
+        if not path.exists():
+            aot_graphs.build(env, graph, name, args, path)
+            builds += 1
+        _loaded[path] = aot_graphs.Loaded(path, aot_graphs.held_slots(env))
+    compile_seconds += time.perf_counter() - start
+    return _loaded[path]
 
 
 class StepRunner:
     """Runs one whole-batch function of the simulator (env.py: `advance`, one agent step, or `renew`, a reset)
-    compiled as one graph, else eagerly; `compiled` says which ran last. `graph` is what gets compiled, `eager`
-    what runs without a compiler; both take the same arguments, the random numbers already drawn, so a failed
-    compile changes no episode."""
+    as one compiled graph (aot_graphs.py), else eagerly; `compiled` says which ran last. `graph` is what gets
+    compiled, `eager` what runs without a compiler; both take the same arguments, the random numbers already
+    drawn, so a failed build changes no episode."""
 
     def __init__(self, graph: Callable[..., tuple | None], want_compiled: bool, eager: Callable[..., tuple | None] | None = None,
                  name: str = "step") -> None:
@@ -160,21 +181,20 @@ class StepRunner:
         self.want_compiled = want_compiled
         self.name = name
         self.compiled = False
+        self.build = _package  # (env, graph, name, args) -> the compiled graph (tests run the graph itself)
         self._fn: Callable[..., tuple | None] | None = None
+        self._shape: tuple | None = None  # what the graph in _fn was built for
 
     def __call__(self, env: object, *args: object) -> tuple | None:
-        global _failed, compile_seconds
+        global _failed
         if _failed is None:
-            if self._fn is None:
-                import torch._inductor.config as inductor_config
-
-                inductor_config.compile_threads = 1
-                # cpp_wrapper: the graph's ~40 kernel calls from C++, not from a generated Python function
-                # (~15% of a step at B = 8; the same kernels, so the same numbers).
-                self._fn = torch.compile(self.graph, dynamic=False, fullgraph=True, options={"cpp_wrapper": True})
-            key = (self.name, tuple(env.s.pos.shape), env.ticks_per_step, env._tick_flags, env.grid is None)
-            start = time.perf_counter()
+            # what a graph bakes in that can change in one env's life (its flags switch to the task pool's at
+            # the first reset after `use_compiled_step`): a change loads the graph built for the new one
+            shape = (env.s.pos.shape, env.ticks_per_step, env._tick_flags, env.has_shields, env.has_slow_regen,
+                     env.has_healers)
             try:
+                if self._fn is None or shape != self._shape:
+                    self._fn, self._shape = self.build(env, self.graph, self.name, args), shape
                 out = self._fn(env, *args)
             except Exception as err:  # noqa: BLE001 - no compiler, an inductor bug: fall back, say why once
                 _failed = f"{type(err).__name__}: {str(err).strip().splitlines()[0] if str(err).strip() else ''}"
@@ -182,9 +202,6 @@ class StepRunner:
                       f"simulator eagerly (same results, slower; unset {COMPILE_ENV} to skip the attempt)",
                       file=sys.stderr)
             else:
-                if key not in _built:
-                    _built.add(key)
-                    compile_seconds += time.perf_counter() - start
                 self.compiled = True
                 return out
         self.compiled = False

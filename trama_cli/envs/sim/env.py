@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass, fields
@@ -9,7 +10,7 @@ from dataclasses import dataclass, fields
 import torch
 
 from trama_cli.envs.api import StepResult
-from trama_cli.envs.sim import rewards
+from trama_cli.envs.sim import aot_graphs, rewards
 from trama_cli.envs.sim.compiled_ticks import (
     StepRunner,
     compile_mode,
@@ -185,13 +186,7 @@ class SimEnv:
         self.pairs.set_units(self.st)
         self.sight, self.shoot = ranges(self.task, self.st)
         if pool_paths:
-            # Which optional paths a step takes must not change from reset to reset, or every new mix of units
-            # would recompile the step: take each path some unit of the task's pool needs. A path with none of
-            # its units present changes nothing (the tests hold the episodes equal to the eager ones), and one
-            # that no unit of the pool needs is never taken eagerly either.
-            self.has_shields, self.has_slow_regen, self.has_healers, self._tick_flags = self._pool_paths
-            self.facts = unit_facts(self.layout, self.st, self.s.types,
-                                    ally_healers="medivac" in self.task.type_bit_order)
+            self._take_pool_paths(self)
             return
         self.has_shields = bool((self.st.shield > 0).any())
         self.has_slow_regen = bool((self.st.zerg | self.st.healer).any())
@@ -200,6 +195,25 @@ class SimEnv:
         self._tick_flags = (bool((self.st.splash > 0).any()), bool((self.st.splash == 2).any()),
                             bool(self.st.healer.any()))
         self.facts = unit_facts(self.layout, self.st, self.s.types)
+
+    def _take_pool_paths(self, env: SimEnv) -> None:
+        """Set on `env` (this env or a copy of it) the optional paths of the task's unit pool. Which paths a step
+        takes must not change from reset to reset, or every new mix of units would need a new compiled step:
+        take each path some unit of the pool needs. A path with none of its units present changes nothing (the
+        tests hold the episodes equal to the eager ones), and one that no unit of the pool needs is never taken
+        eagerly either."""
+        env.has_shields, env.has_slow_regen, env.has_healers, env._tick_flags = self._pool_paths
+        env.facts = unit_facts(self.layout, self.st, self.s.types, ally_healers="medivac" in self.task.type_bit_order)
+
+    def compiled_step_built(self) -> bool:
+        """Whether the compiled step this env will run (after its next reset, with the pool's paths) is built in
+        the cache already (aot_graphs.py), so compiling it costs a load, not a build."""
+        probe = copy.copy(self)
+        self._take_pool_paths(probe)
+        a = self.task.n_agents
+        actions = torch.zeros(self.n_envs, a, dtype=torch.long, device=self.device)
+        noise = torch.zeros(self.n_envs, a, device=self.device) if self.layout.gate != "none" else self.gen
+        return aot_graphs.package_path(probe, "step", (actions, noise)).exists()
 
     def step(self, actions: torch.Tensor) -> StepResult:
         a = self.task.n_agents

@@ -86,7 +86,7 @@ def ranges(task: Task, st: UnitTable) -> tuple[torch.Tensor, torch.Tensor]:
 
 
 def mul_into(a: torch.Tensor, b: torch.Tensor, out: torch.Tensor) -> None:
-    """out[...] = a * b. Eagerly one op writing into the slice; while torch.compile traces (the compiled step),
+    """out[...] = a * b. Eagerly one op writing into the slice; while the compiled step is traced (torch.export),
     which refuses `out=` into a non-contiguous slice, a product then a copy: the same floats."""
     if torch.compiler.is_compiling():
         out.copy_(a * b)
