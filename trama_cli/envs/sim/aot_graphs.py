@@ -187,16 +187,23 @@ def build(env: object, graph: Callable[..., Any], name: str, args: tuple, path: 
 
 
 class Loaded:
-    """A built graph, called like the graph itself: (env, *args) -> its result, the env's slots updated."""
+    """A built graph, called like the graph itself: (env, *args) -> its result, the env's slots updated.
+
+    It calls AOTInductor's package loader directly: torch's wrapper re-reads the call's tree structure from
+    JSON at every call (~0.1 ms, a fifth of a compiled step at B = 8) and imports inductor (~1 s) to load."""
 
     def __init__(self, path: Path, slots: list[Slot]) -> None:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            self.run = torch._inductor.aoti_load_package(str(path))
+        from torch.utils import _pytree as pytree
+
+        self.loader = torch._C._aoti.AOTIModelPackageLoader(str(path), "model", False, 1, -1)
+        self.out_spec = pytree.treespec_loads(self.loader.get_call_spec()[1])
+        self.unflatten = pytree.tree_unflatten
         self.slots = slots
 
     def __call__(self, env: object, *args: object) -> Any:
-        held = [t.contiguous() for t in read_slots(env, self.slots)]
-        result, held = self.run(held, [t.contiguous() for t in _tensor_args(args)])
+        # inputs in the exported call's order: the held tensors, then the arguments' (contiguous, see `build`)
+        flat = [t.contiguous() for t in read_slots(env, self.slots)]
+        flat += [t.contiguous() for t in _tensor_args(args)]
+        result, held = self.unflatten(self.loader.boxed_run(flat), self.out_spec)
         write_slots(env, self.slots, held)
         return result
