@@ -305,3 +305,14 @@ def test_the_compiled_steps_observation_by_blocks_equals_the_in_place_one(task, 
     by_blocks, in_place = observe(True), observe(False)
     assert all(torch.equal(x, y) for x, y in zip(by_blocks, in_place, strict=True))
     assert by_blocks[0].abs().sum() > 0
+
+
+def test_the_cache_keeps_the_most_recently_used_packages(tmp_path):
+    for i in range(6):
+        package = tmp_path / f"step-{i}.pt2"
+        package.write_bytes(b"x")
+        os.utime(package, (1_000_000 + i, 1_000_000 + i))
+    os.utime(tmp_path / "step-0.pt2")  # loaded just now
+    (tmp_path / "notes.txt").write_text("not a package")
+    aot_graphs.prune(tmp_path, keep=3)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["notes.txt", "step-0.pt2", "step-4.pt2", "step-5.pt2"]

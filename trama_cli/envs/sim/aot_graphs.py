@@ -29,6 +29,7 @@ from typing import Any
 import torch
 
 CACHE_ENV = "TRAMA_SIM_CACHE"
+MAX_PACKAGES = 64  # the cache keeps the most recently used (~4 MB each); every code version adds its own
 Slot = tuple[str, str | None]  # (env attribute, dataclass field or None for a tensor attribute)
 # the source that shapes a graph: the simulator, the envs' shared code, the tasks and unit types
 _SOURCES = ("envs/sim/*.py", "envs/*.py", "tasks.py", "task_defaults.py", "unit_types.py")
@@ -184,6 +185,14 @@ def build(env: object, graph: Callable[..., Any], name: str, args: tuple, path: 
             os.replace(partial, path)
         finally:
             partial.unlink(missing_ok=True)
+    prune(path.parent)
+
+
+def prune(folder: Path, keep: int = MAX_PACKAGES) -> None:
+    """Delete all but the `keep` most recently used packages (a load marks a package used)."""
+    packages = sorted(folder.glob("*.pt2"), key=lambda p: p.stat().st_mtime)
+    for old in packages[: max(len(packages) - keep, 0)]:
+        old.unlink(missing_ok=True)
 
 
 class Loaded:
@@ -196,6 +205,7 @@ class Loaded:
         from torch.utils import _pytree as pytree
 
         self.loader = torch._C._aoti.AOTIModelPackageLoader(str(path), "model", False, 1, -1)
+        os.utime(path)  # used: `prune` keeps it
         self.out_spec = pytree.treespec_loads(self.loader.get_call_spec()[1])
         self.unflatten = pytree.tree_unflatten
         self.slots = slots
