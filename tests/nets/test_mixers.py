@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+import math
 
 import pytest
 import torch
@@ -122,3 +123,16 @@ def test_qplex_attention_logits_are_per_head_query_key_products():
     grads = [torch.autograd.grad(x.pow(2).sum(), (mixer.query_out, mixer.keys)) for x in (logits, expected)]
     for a, b in zip(*grads, strict=True):
         torch.testing.assert_close(a, b)
+
+
+def test_qplex_attention_weights_are_the_head_sum_of_softmaxes_over_agents():
+    """w_a = sum_h exp(l_ha / sqrt(D)) / sum_b exp(l_hb / sqrt(D)) + 1e-10, from the returned logits [N, H, A],
+    in float64: the fast layout (a softmax over a middle dimension) changes the weights by rounding only."""
+    torch.manual_seed(6)
+    mixer = QPLEXMixer(5, 40, N_ACTIONS, unit_dim=6, embed_dim=8, hypernet_embed=16)
+    w, _, logits = mixer.attention_weights(torch.randn(33, 40))
+    scaled = logits.double() / math.sqrt(mixer.embed_dim)
+    e = (scaled - scaled.amax(-1, keepdim=True)).exp()
+    want = (e / e.sum(-1, keepdim=True)).sum(1) + 1e-10
+    assert logits.shape == (33, mixer.n_heads, 5)
+    torch.testing.assert_close(w.double(), want, rtol=1e-6, atol=0)

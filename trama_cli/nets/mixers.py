@@ -146,9 +146,12 @@ class QPLEXMixer(Mixer):
         # features < D embedding dims), so neither the queries nor the per-agent keys [N, H, A, D] are built.
         w_qk = torch.matmul(self.query_out, self.keys.transpose(1, 2))  # [H, Eh, U]
         qk = torch.einsum("nhe,heu->nhu", hidden, w_qk)  # [N, H, U]
-        logits = torch.einsum("nau,nhu->nha", units, qk)  # [N, H, A]
-        weights = torch.softmax(logits / math.sqrt(self.embed_dim), dim=-1).sum(dim=1) + 1e-10  # [N, A]
-        return weights, self.v(state).view(n), logits
+        # Agents in the middle, heads innermost: ATen vectorises a softmax across the dimensions inside the one
+        # it normalises, but runs one over a last dimension of A = 5 row by row (~3x slower here). The same
+        # logits; the weights equal up to rounding.
+        logits = torch.einsum("nau,nhu->nah", units, qk)  # [N, A, H]
+        weights = torch.softmax(logits / math.sqrt(self.embed_dim), dim=1).sum(dim=2) + 1e-10  # [N, A]
+        return weights, self.v(state).view(n), logits.transpose(1, 2)
 
     def lambda_weights(self, state: torch.Tensor, actions_onehot: torch.Tensor) -> torch.Tensor:
         """state [N, S], actions_onehot [N, A, n] -> lambda [N, A] > 0."""
