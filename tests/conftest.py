@@ -9,8 +9,9 @@ from collections.abc import Iterator
 import pytest
 import torch
 
-# The simulator's compiled ticks cost a compile (~1 min) per env shape and process: tests use the eager ticks
-# whatever the user's shell says (tests/envs/test_compiled_ticks.py holds the two equal). Children inherit this.
+# The simulator's compiled step costs a build (~1 min) per env shape where its graph cache lacks it: tests use
+# the eager step whatever the user's shell says (tests/envs/test_compiled_ticks.py holds the two equal).
+# Children inherit this.
 os.environ["TRAMA_SIM_COMPILE"] = "0"
 
 
