@@ -7,7 +7,9 @@ and run from there with this venv's packages (PYTHONPATH puts its trama_cli firs
 differs. Each method runs `trama train surcomb4 --method M --t-max T --threads 1` (TRAMA clustering from 10k
 steps, so its clustering and classifier are in the measured time), REF and HEAD alternately, `--pairs` times;
 every process is timed whole (start-up and the GRU kernel build included, as a user waits for them). Interleaving
-spreads a busy neighbour evenly over both sides. Prints CSV rows and, per method, the median of the per-pair
+spreads a busy neighbour evenly over both sides. First, untimed, each side runs once with TRAMA_SIM_COMPILE=1
+for 2,000 steps (`--no-warm-up` skips it): that builds what a side compiles (this tree's simulator graphs in
+their cache, aot_graphs.py; a reference's inductor cache), as a machine that has trained before has it. Prints CSV rows and, per method, the median of the per-pair
 ratios REF time / HEAD time (above 1: HEAD is faster).
 Prints CSV: benchmark,case,metric,value,unit
 """
@@ -33,8 +35,8 @@ def train_command(method: str, t_max: int, runs: Path, name: str) -> list[str]:
             "--threads", "1", "--runs-dir", str(runs), "--name", name, *EXTRA.get(method, [])]
 
 
-def timed(cmd: list[str], tree: Path) -> float:
-    env = {**os.environ, "PYTHONPATH": str(tree), "OMP_NUM_THREADS": "1"}
+def timed(cmd: list[str], tree: Path, **extra_env: str) -> float:
+    env = {**os.environ, "PYTHONPATH": str(tree), "OMP_NUM_THREADS": "1", **extra_env}
     start = time.perf_counter()
     subprocess.run(cmd, cwd=tree, env=env, check=True, capture_output=True, text=True)
     return time.perf_counter() - start
@@ -47,6 +49,7 @@ def main() -> int:
     parser.add_argument("--t-max", type=int, default=30_000)
     parser.add_argument("--methods", default="qplex,trama")
     parser.add_argument("--dry-run", action="store_true", help="print the commands and stop")
+    parser.add_argument("--no-warm-up", action="store_true", help="skip the untimed compiling run of each side")
     args = parser.parse_args()
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     resolved = subprocess.run(["git", "-C", str(REPO), "rev-parse", "--verify", f"{args.ref}^{{commit}}"],
@@ -57,6 +60,8 @@ def main() -> int:
     ref = resolved.stdout.strip()
     head = subprocess.run(["git", "-C", str(REPO), "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
     if args.dry_run:
+        if not args.no_warm_up:
+            print("TRAMA_SIM_COMPILE=1 " + " ".join(train_command(methods[0], 2_000, Path("WARM"), "warm")))
         for m in methods:
             print(" ".join(train_command(m, args.t_max, Path("RUNS"), "ab")))
         return 0
@@ -66,6 +71,12 @@ def main() -> int:
         subprocess.run(["git", "-C", str(REPO), "worktree", "add", "--detach", str(worktree), ref], check=True,
                        capture_output=True)
         try:
+            if not args.no_warm_up:
+                for side, tree in (("ref", worktree), ("head", REPO)):
+                    runs = Path(tmp) / f"warm_{side}"
+                    wall = timed(train_command(methods[0], 2_000, runs, "warm"), tree, TRAMA_SIM_COMPILE="1")
+                    shutil.rmtree(runs, ignore_errors=True)
+                    print(f"train_ab,warm-up {side} (untimed in the ratios),wall_s,{wall:.1f},s", flush=True)
             for method in methods:
                 ratios = []
                 for i in range(args.pairs):

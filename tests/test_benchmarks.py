@@ -191,9 +191,14 @@ def test_train_ab_names_both_sides_commands_and_refuses_an_unknown_commit():
     script = Path(__file__).resolve().parents[1] / "benchmarks" / "train_ab.py"
     dry = subprocess.run([sys.executable, str(script), "HEAD", "--dry-run", "--t-max", "1234"], capture_output=True, text=True)
     assert dry.returncode == 0
-    lines = dry.stdout.splitlines()
+    warm, *lines = dry.stdout.splitlines()
+    # first an untimed run per side that builds what it compiles (the simulator's graphs), then the timed ones
+    assert warm.startswith("TRAMA_SIM_COMPILE=1 ") and "--t-max 2000 --threads 1" in warm
     assert len(lines) == 2 and all("--t-max 1234 --threads 1" in line for line in lines)
     assert "trama.cluster_start_t_env=10000" in lines[1]
+    cold = subprocess.run([sys.executable, str(script), "HEAD", "--dry-run", "--no-warm-up"], capture_output=True,
+                          text=True)
+    assert len(cold.stdout.splitlines()) == 2 and "TRAMA_SIM_COMPILE" not in cold.stdout
     bad = subprocess.run([sys.executable, str(script), "no-such-ref"], capture_output=True, text=True)
     assert bad.returncode == 2 and "is not a commit" in bad.stderr
 
