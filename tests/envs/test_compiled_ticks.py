@@ -208,6 +208,10 @@ def test_a_packages_name_is_the_same_in_every_process_and_follows_what_it_bakes_
     assert aot_graphs.package_key(make_env("surcomb4", 8, 3, compiled="step"), "step", args) == key  # seed: no
     assert aot_graphs.package_key(make_env("surcomb3", 8, 0, compiled="step"), "step", args) != key
     assert aot_graphs.package_key(make_env("surcomb4", 8, 0, compiled="step", ticks_per_step=4), "step", args) != key
+    other_isa = "AVX2" if torch.backends.cpu.get_cpu_capability() != "AVX2" else "DEFAULT"
+    with pytest.MonkeyPatch.context() as mp:  # kernels built for another vector ISA are another package
+        mp.setattr(torch.backends.cpu, "get_cpu_capability", lambda: other_isa)
+        assert aot_graphs.package_key(make_env("surcomb4", 8, 0, compiled="step"), "step", args) != key
     other_b = (torch.zeros(16, 5, dtype=torch.long), torch.zeros(16, 5))
     assert aot_graphs.package_key(make_env("surcomb4", 16, 0, compiled="step"), "step", other_b) != key
 

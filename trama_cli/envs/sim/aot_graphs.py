@@ -146,7 +146,10 @@ def _source_files() -> Iterator[Path]:
 def package_key(env: object, name: str, args: tuple) -> str:
     """The package's name: a hash of everything the graph bakes in or is shaped by."""
     h = hashlib.sha256()
-    for part in (name, torch.__version__, sys.version, platform.machine(), _stable(args)):
+    # the CPU's vector ISA too: the kernels are built for it (an AVX-512 build would not run on an AVX2 core of a
+    # machine that shares this home folder)
+    isa = torch.backends.cpu.get_cpu_capability()
+    for part in (name, torch.__version__, sys.version, platform.machine(), isa, _stable(args)):
         h.update(part.encode() + b"\0")
     for attr, value in vars(env).items():
         h.update(f"{attr}={_stable(value)}".encode() + b"\0")
