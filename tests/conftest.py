@@ -26,6 +26,18 @@ def one_torch_thread() -> Iterator[None]:
 
 
 @pytest.fixture(autouse=True)
+def aten_matmuls() -> Iterator[None]:
+    # nets/linear.py's backend is a setting of the process that building a run sets (learner.cpu_matmul):
+    # each test starts from torch's own, whatever the tests before it in this worker built.
+    from trama_cli.nets import linear
+
+    before = linear.current()
+    linear.use("aten")
+    yield
+    linear.use(before)
+
+
+@pytest.fixture(autouse=True)
 def empty_working_directory(tmp_path_factory: pytest.TempPathFactory, monkeypatch: pytest.MonkeyPatch) -> None:
     # Commands default to ./runs, ./figures, ./tables: a test must see neither what the user's own runs left
     # in the directory pytest was started from, nor write there. Each test starts in an empty folder.

@@ -25,7 +25,7 @@ from trama_cli.baselines.rode_config import RodeConfig
 from trama_cli.baselines.updet_config import UpdetConfig
 from trama_cli.errors import UserError
 from trama_cli.methods import method_names
-from trama_cli.nets.gru_kernels import GRU_KERNELS
+from trama_cli.nets.kernel_names import CPU_MATMULS, GRU_KERNELS
 from trama_cli.presets import check_preset
 from trama_cli.trama.config import TramaConfig
 
@@ -93,6 +93,12 @@ class LearnerConfig:
     compiled kernel of nets/gru_kernel.cpp where it builds (g++ and ninja; faster updates, see the README's
     "Measured" section), else torch's, and on CUDA torch's (cuDNN); "cpp" = the CPU kernel or an error;
     "aten" = torch's nn.GRU. The same maths up to float rounding."""
+
+    cpu_matmul: str = "auto"
+    """Which library runs the networks' larger CPU matrix products (nets/linear.py): "auto" = oneDNN on
+    x86-64 where torch has it (2-2.5x MKL's speed on AMD cores, where MKL takes its AVX2 path), else
+    torch's default; "onednn"; "aten" = torch's default (MKL), as every run before this setting existed.
+    The same maths up to float rounding; a run keeps its choice on resume."""
 
     timeout_is_terminal: bool = True
     """True: an episode that hits the time limit is terminal, no bootstrap (the authors' code and every
@@ -275,6 +281,9 @@ def validate(cfg: Config) -> None:
     if cfg.learner.gru_kernel not in GRU_KERNELS:
         choices = f"{', '.join(GRU_KERNELS[:-1])} or {GRU_KERNELS[-1]}"
         raise UserError(f"learner.gru_kernel must be {choices} (got {cfg.learner.gru_kernel!r})")
+    if cfg.learner.cpu_matmul not in CPU_MATMULS:
+        choices = f"{', '.join(CPU_MATMULS[:-1])} or {CPU_MATMULS[-1]}"
+        raise UserError(f"learner.cpu_matmul must be {choices} (got {cfg.learner.cpu_matmul!r})")
     if cfg.buffer.obs_dtype not in ("float16", "float32"):
         raise UserError(f"buffer.obs_dtype must be float16 or float32 (got {cfg.buffer.obs_dtype!r})")
     if cfg.explore.epsilon_anneal_steps is not None and cfg.explore.epsilon_anneal_steps < 1:

@@ -139,8 +139,9 @@ TRAMA_EVAL_COLUMNS = [
 # environment_lock: {file, sha256, mismatches} of constraints.txt (trama_cli/lock.py).
 RUN_JSON_KEYS = ["command", "git_commit", "versions", "environment_lock", "host", "started_at", "updated_at", "wall_s", "t_env"]
 # run.json keys each training session writes about what ran it (learn/loop.py, trama_cli/threads.py): the GRU
-# kernel used, torch's intra-op and inter-op thread counts, and the OpenMP/MKL environment variables (null: unset).
-RUN_JSON_SESSION_KEYS = ["gru_kernel", "torch_threads", "torch_interop_threads", "openmp_env"]
+# kernel used, the library of the CPU matmuls (nets/linear.py), torch's intra-op and inter-op thread counts, and
+# the OpenMP/MKL environment variables (null: unset).
+RUN_JSON_SESSION_KEYS = ["gru_kernel", "cpu_matmul", "torch_threads", "torch_interop_threads", "openmp_env"]
 
 # `trama cluster` output folder (see the module docstring).
 CLUSTER_ASSIGNMENTS = "assignments.csv"

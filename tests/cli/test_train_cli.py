@@ -39,10 +39,12 @@ def snapshot(root: Path) -> dict[str, tuple[int, int]]:
 def test_train_creates_the_run_folder(trained):
     for name in ("config.yaml", "run.json", "metrics.csv", "checkpoints/best/state.pt"):
         assert (trained / name).exists(), name
+    from trama_cli.nets import linear
     from trama_cli.nets.gru_sequence import kernel_available
 
     info = json.loads((trained / "run.json").read_text())
     assert info["gru_kernel"] == ("cpp" if kernel_available() else "aten")  # what ran under learner.gru_kernel=auto
+    assert info["cpu_matmul"] == linear.resolved("auto")  # learner.cpu_matmul=auto, as resolved on this machine
     assert info["torch_threads"] == 1  # tests pin one thread (conftest)
     cfg = load_config_yaml((trained / "config.yaml").read_text())
     d = Config()  # the defaults, then by hand what the command line and TINY ask for
@@ -96,6 +98,8 @@ def bad_inputs(trained: Path, runs: Path) -> list[tuple[list[str], str]]:
          "test.episodes must be >= 1 (got 0); set --set test.episodes=<positive int>"),
         (["train", "surcomb4", "--set", "learner.gru_kernel=fast", "--runs-dir", str(runs)],
          "learner.gru_kernel must be auto, cpp or aten"),
+        (["train", "surcomb4", "--set", "learner.cpu_matmul=mkl", "--runs-dir", str(runs)],
+         "learner.cpu_matmul must be auto, onednn or aten (got 'mkl')"),
         (["train", "--resume", str(runs / "missing")], "is not a run folder"),
         (["evaluate", str(runs / "missing")], "is not a run folder"),
         (["train", "surcomb4", "--method", "qplex", "--seed", "3", "--runs-dir", str(trained.parents[2])], "already exists"),
@@ -131,16 +135,26 @@ def test_bad_input_is_one_line_exit_2_and_changes_nothing(trained, tmp_path):
         assert snapshot(trained) == before_trained, args
 
 
-def test_asking_for_the_compiled_gru_kernel_where_it_cannot_build_fails_before_any_write(monkeypatch, tmp_path):
+def _without_the_gru_kernel(monkeypatch):
     from trama_cli.nets import gru_sequence
 
     monkeypatch.setattr(gru_sequence, "_state", {"ok": False, "error": "RuntimeError: no g++"})
+
+
+def _without_onednn(monkeypatch):
+    monkeypatch.setattr(torch.backends.mkldnn, "is_available", lambda: False)
+
+
+@pytest.mark.parametrize(("missing", "setting", "message"), [
+    (_without_the_gru_kernel, "learner.gru_kernel=cpp", "could not be built (RuntimeError: no g++); use learner.gru_kernel=aten"),
+    (_without_onednn, "learner.cpu_matmul=onednn", "this torch build has no oneDNN; use learner.cpu_matmul=auto or aten"),
+])
+def test_asking_for_a_kernel_this_machine_lacks_fails_before_any_write(missing, setting, message, monkeypatch, tmp_path):
+    missing(monkeypatch)
     runs = tmp_path / "runs"
-    result = CliRunner().invoke(
-        app, ["train", "surcomb4", "--set", "learner.gru_kernel=cpp", "--runs-dir", str(runs), *TINY]
-    )
+    result = CliRunner().invoke(app, ["train", "surcomb4", "--set", setting, "--runs-dir", str(runs), *TINY])
     assert result.exit_code == 2
-    assert "could not be built (RuntimeError: no g++); use learner.gru_kernel=aten" in result.output
+    assert message in result.output
     assert not runs.exists()
 
 
@@ -220,3 +234,4 @@ def test_the_default_thread_count_is_applied_and_run_json_records_the_thread_set
     assert info["openmp_env"]["OMP_WAIT_POLICY"] == "PASSIVE" and info["openmp_env"]["OMP_NUM_THREADS"] is None
     assert set(info["openmp_env"]) == {"OMP_NUM_THREADS", "OMP_WAIT_POLICY", "GOMP_SPINCOUNT", "OMP_PROC_BIND",
                                        "MKL_NUM_THREADS"}
+

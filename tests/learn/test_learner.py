@@ -245,3 +245,24 @@ def test_qplex_attention_regulariser_is_a_mean_over_the_whole_grid_as_in_dmaq_qa
     torch.testing.assert_close(learner._q_tot_td(noisy, q, q_target, avail).aux, want)
     learner.mixer.attention_reg_coef = 0.0
     assert float(learner._q_tot_td(batch, q, q_target, avail).aux) == 0.0
+
+
+@pytest.mark.skipif(not torch.backends.mkldnn.is_available(), reason="torch without oneDNN")
+@pytest.mark.parametrize("method", ["qmix", "qplex"])
+def test_onednn_matmuls_give_the_update_of_atens(method, monkeypatch):
+    """learner.cpu_matmul=onednn (nets/linear.py) changes an update's loss and gradients by float rounding only:
+    every product of the agent, its GRU's input projection and the mixer on oneDNN, rows padded from 4 on."""
+    from trama_cli.nets import linear
+
+    monkeypatch.setattr(linear, "MIN_MACS", 0)
+    monkeypatch.setattr(linear, "_EXACT_ROWS", 4)
+    learner = make_learner(method)
+    batch = make_batch(seed=4, lengths=(5, 3, 3, 1), terminal=(True, False, True, True))
+    runs = {}
+    for backend in ("aten", "onednn"):
+        linear.use(backend)
+        runs[backend] = loss_and_grads(learner, batch)
+    assert sum(float(g.abs().sum()) for g in runs["aten"][1]) > 0
+    assert runs["onednn"][0] == pytest.approx(runs["aten"][0], rel=1e-5)
+    for g, g_aten in zip(runs["onednn"][1], runs["aten"][1], strict=True):
+        assert float((g - g_aten).abs().max() / g_aten.abs().max().clamp(min=1e-8)) < 1e-5

@@ -125,9 +125,11 @@ def trama_runs(runs: Sequence[Run], what: str) -> list[Run]:
     return out
 
 
-GROUPING_IGNORES = ("task", "method", "label", "seed", "t_max", "learner.gru_kernel", "log.", "checkpoint.")
+GROUPING_IGNORES = (
+    "task", "method", "label", "seed", "t_max", "learner.gru_kernel", "learner.cpu_matmul", "log.", "checkpoint.",
+)
 """Config fields (or section prefixes) that do not make runs different experiments: identity, length, the
-GRU implementation (the same maths) and the logging / checkpoint cadence."""
+GRU and matmul implementations (the same maths) and the logging / checkpoint cadence."""
 
 LENGTH_RATIO_WARNING = 2.0
 """Warn when the longest run of a group logged beyond this multiple of the shortest run's last t_env."""

@@ -22,6 +22,7 @@ from trama_cli.learn.buffer import ReplayBuffer
 from trama_cli.learn.learner import QLearner
 from trama_cli.learn.methods import EnvSpec, Method
 from trama_cli.learn.registry import build_method
+from trama_cli.nets import linear
 from trama_cli.nets.agent import RNNAgent, agent_input_dim
 from trama_cli.tasks import get_task
 
@@ -69,6 +70,8 @@ def build_agent_and_method(cfg: Config, spec: EnvSpec) -> tuple[RNNAgent, Method
     """Networks in a fixed order from the "init" stream, so the same seed gives the same weights, on any
     device: they are built on the host (its generator), then moved to cfg.device ("auto" resolved here)."""
     device = torch.device(resolve_device(cfg.device))
+    # A setting of the process, like its thread count: every net built from here on rounds the same way.
+    linear.use(cfg.learner.cpu_matmul)
     torch.manual_seed(derive_seed(cfg.seed, "init"))
     with HOST:
         method = build_method(cfg, spec, torch.Generator(HOST).manual_seed(derive_seed(cfg.seed, "method")))

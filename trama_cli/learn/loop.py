@@ -45,6 +45,7 @@ from trama_cli.learn.checkpoint import checkpoint_state, restore
 from trama_cli.learn.counters import Accumulator, Counters
 from trama_cli.learn.episodes import Episodes
 from trama_cli.learn.runner import EpisodeStats, run_episodes
+from trama_cli.nets import linear
 from trama_cli.nets.agent import epsilon_at
 from trama_cli.nets.gru_sequence import resolved_kernel_on
 from trama_cli.runs import MetricsWriter, RunFolder, atomic_write_text
@@ -201,7 +202,7 @@ def train(
     # Threads too: CPU matmuls may round differently with another count, and the OpenMP settings decide
     # the speed on a shared machine (trama_cli/threads.py); the device and its name likewise.
     run.write_run_json(t_env=counters.t_env, wall_s=counters.wall_s,
-                       extra={"gru_kernel": kernel, **thread_settings(), **device_info(c.device),
+                       extra={"gru_kernel": kernel, "cpu_matmul": linear.current(), **thread_settings(), **device_info(c.device),
                               "sim_device": str(getattr(c.env, "device", HOST))})
     metrics = MetricsWriter(run.metrics_path, keep_rows=counters.metrics_rows if resume else None)
     if loggers:

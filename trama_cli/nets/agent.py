@@ -16,6 +16,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from trama_cli.nets.gru_sequence import SlotPacking, gru_unroll, gru_unroll_packed
+from trama_cli.nets.linear import Linear, add_linear
 from trama_cli.nets.shapes import check_shapes
 
 
@@ -63,9 +64,9 @@ class RNNAgent(nn.Module):
         self.input_dim = input_dim
         self.hidden_dim = hidden_dim
         self.n_actions = n_actions
-        self.fc1 = nn.Linear(input_dim, hidden_dim)
+        self.fc1 = Linear(input_dim, hidden_dim)
         self.rnn = nn.GRU(hidden_dim, hidden_dim, batch_first=True)
-        self.fc2 = nn.Linear(hidden_dim, n_actions)
+        self.fc2 = Linear(hidden_dim, n_actions)
 
     @property
     def device(self) -> torch.device:
@@ -153,7 +154,7 @@ class RNNAgent(nn.Module):
         # one-hot matmul, whose backward is one [K, N] x [N, H] product (an indexed gather's is a slow scatter).
         per_row = F.linear(extra.table, w[:, f:], self.fc1.bias)  # [K, H]
         pick = F.one_hot(extra.index.reshape(-1), per_row.shape[0]).to(per_row.dtype)  # [N, K]
-        pre = torch.addmm(pick @ per_row, inputs.reshape(-1, f), w[:, :f].t())
+        pre = add_linear(pick @ per_row, inputs.reshape(-1, f), w[:, :f])
         return pre.view(*inputs.shape[:-1], self.hidden_dim)
 
     def step(self, inputs: torch.Tensor, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

@@ -26,11 +26,11 @@ import time
 from pathlib import Path
 
 import torch
-import torch.nn.functional as F
 from torch import nn
 
 from trama_cli.errors import UserError
-from trama_cli.nets.gru_kernels import GRU_KERNELS
+from trama_cli.nets.kernel_names import GRU_KERNELS
+from trama_cli.nets.linear import linear
 
 _SOURCE = Path(__file__).with_name("gru_kernel.cpp")
 STALE_LOCK_S = 600.0  # far longer than any build: a lock this old was left by a killed process
@@ -243,7 +243,7 @@ def gru_unroll_packed(
     if not _use_kernel(rnn, x, kernel):
         out, _ = gru_unroll(rnn, packing.unpack(x), h0, "aten")
         return packing.pack(out)
-    gi = F.linear(x, rnn.weight_ih_l0)  # [P, 3H]
+    gi = linear(x, rnn.weight_ih_l0)  # [P, 3H]
     params = (rnn.weight_hh_l0, rnn.bias_ih_l0, rnn.bias_hh_l0)
     if torch.is_grad_enabled() and any(t.requires_grad for t in (gi, h0, *params)):
         return _GRUPacked.apply(gi, h0.contiguous(), *params, packing.active)
@@ -269,7 +269,7 @@ def gru_unroll(
         out, h_t = torch.gru(x, h0[None], weights, True, 1, 0.0, rnn.training, False, False)
         return out, h_t[0]
     # [T, N, 3H]: all input projections in one matmul; the kernel adds their bias (no bias-filled output first).
-    gi = F.linear(x, rnn.weight_ih_l0)
+    gi = linear(x, rnn.weight_ih_l0)
     active = torch.empty(0, dtype=torch.long) if steps is None else active_rows(steps.long().cpu(), x.shape[0])
     params = (rnn.weight_hh_l0, rnn.bias_ih_l0, rnn.bias_hh_l0)
     if torch.is_grad_enabled() and any(t.requires_grad for t in (gi, h0, *params)):

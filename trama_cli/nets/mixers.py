@@ -14,6 +14,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from trama_cli.nets.linear import Linear
 from trama_cli.nets.shapes import check_shapes
 
 
@@ -70,12 +71,12 @@ class QMixer(Mixer):
         super().__init__(n_agents, state_dim, n_actions)
         self.embed_dim = embed_dim
         self.hyper_w1 = nn.Sequential(
-            nn.Linear(state_dim, hypernet_embed), nn.ReLU(), nn.Linear(hypernet_embed, embed_dim * n_agents)
+            Linear(state_dim, hypernet_embed), nn.ReLU(), Linear(hypernet_embed, embed_dim * n_agents)
         )
-        self.hyper_w2 = nn.Sequential(nn.Linear(state_dim, hypernet_embed), nn.ReLU(), nn.Linear(hypernet_embed, embed_dim))
-        self.hyper_b1 = nn.Linear(state_dim, embed_dim)
+        self.hyper_w2 = nn.Sequential(Linear(state_dim, hypernet_embed), nn.ReLU(), Linear(hypernet_embed, embed_dim))
+        self.hyper_b1 = Linear(state_dim, embed_dim)
         # V(s) instead of a bias for the last layer.
-        self.v = nn.Sequential(nn.Linear(state_dim, embed_dim), nn.ReLU(), nn.Linear(embed_dim, 1))
+        self.v = nn.Sequential(Linear(state_dim, embed_dim), nn.ReLU(), Linear(embed_dim, 1))
 
     def mix(
         self, q: torch.Tensor, state: torch.Tensor, actions_onehot: torch.Tensor, q_max: torch.Tensor
@@ -120,16 +121,16 @@ class QPLEXMixer(Mixer):
         self.attention_reg_coef = attention_reg_coef
         # Attention (Qatten_Weight): one query net and one key projection per head, stacked into single layers.
         self.query = nn.Sequential(
-            nn.Linear(state_dim, hypernet_embed * n_heads),
+            Linear(state_dim, hypernet_embed * n_heads),
             nn.ReLU(),
         )
         self.query_out = nn.Parameter(torch.empty(n_heads, hypernet_embed, embed_dim))
         self.keys = nn.Parameter(torch.empty(n_heads, unit_dim, embed_dim))
-        self.v = nn.Sequential(nn.Linear(state_dim, embed_dim), nn.ReLU(), nn.Linear(embed_dim, 1))
+        self.v = nn.Sequential(Linear(state_dim, embed_dim), nn.ReLU(), Linear(embed_dim, 1))
         # Advantage weights (DMAQ_SI_Weight, 1-layer hypernets), all kernels in one layer each.
-        self.kernel_key = nn.Linear(state_dim, n_kernels)
-        self.kernel_agents = nn.Linear(state_dim, n_kernels * n_agents)
-        self.kernel_action = nn.Linear(state_dim + n_agents * n_actions, n_kernels * n_agents)
+        self.kernel_key = Linear(state_dim, n_kernels)
+        self.kernel_agents = Linear(state_dim, n_kernels * n_agents)
+        self.kernel_action = Linear(state_dim + n_agents * n_actions, n_kernels * n_agents)
         self.n_kernels = n_kernels
         self.hypernet_embed = hypernet_embed
         # Same init as n_heads separate nn.Linear(.., bias=False) layers.
