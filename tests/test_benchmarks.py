@@ -211,6 +211,9 @@ def test_update_profile_counts_matrix_product_flops_and_groups_ops():
     assert up.gemm_flops("aten::mm", [[160, 64], [64, 192]]) == 2 * 160 * 64 * 192
     assert up.gemm_flops("aten::addmm", [[192], [7000, 108], [108, 64], [], []]) == 2 * 7000 * 108 * 64
     assert up.gemm_flops("aten::bmm", [[4, 1300, 64], [4, 64, 8]]) == 2 * 4 * 1300 * 64 * 8
+    assert up.gemm_flops("mkldnn::_linear_pointwise", [[7168, 64], [192, 64], [], [], [], []]) == 2 * 7168 * 64 * 192
+    assert up.gemm_flops("mkldnn::_linear_pointwise", [[192, 7168], [64, 7168], [], [], [], []]) == 2 * 7168 * 64 * 192
+    assert up.group_of("mkldnn::_linear_pointwise") == "matmul"
     assert up.gemm_flops("aten::mm", [[], []]) == 0  # shapes not recorded: no FLOPs guessed
     assert up.gemm_flops("aten::add", [[3, 4], [3, 4]]) == 0
     events = [("aten::mm", 100.0, 2, [[10, 20], [20, 30]]), ("trama_gru::forward_packed", 50.0, 1, []),
@@ -229,3 +232,14 @@ def test_update_profile_measures_a_real_update(capsys):
     shares = [rows[f"share_{g}"] for g in up.GROUPS]
     assert abs(sum(shares) - 1) < 1e-3 and rows["share_matmul"] > 0.2 and rows["share_attention"] == 0  # printed to 4 digits
     assert rows["gemm_floor"] == pytest.approx(1 / rows["share_matmul"], rel=2e-3) and rows["gemm_floor"] > 1
+
+
+@pytest.mark.skipif(not torch.backends.mkldnn.is_available(), reason="torch without oneDNN")
+def test_update_profile_compares_the_two_matmul_libraries_on_the_same_learner(capsys):
+    """--compare-matmuls: both libraries timed on the same batches; the printed ratio is aten's over oneDNN's."""
+    import update_profile as up
+
+    medians = up.compare_matmuls("qmix", rounds=1, updates=1)
+    rows = {line.split(",")[2]: float(line.split(",")[3]) for line in capsys.readouterr().out.splitlines()}
+    assert medians["aten"] > 0 and medians["onednn"] > 0
+    assert rows["onednn_speedup"] == pytest.approx(medians["aten"] / medians["onednn"], rel=1e-3)

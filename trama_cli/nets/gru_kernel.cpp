@@ -85,6 +85,17 @@ std::vector<int64_t> step_rows(const at::Tensor& active, int64_t T, int64_t N) {
   return rows;
 }
 
+// x [n, K] @ w[N, K]^T by oneDNN, through torch's own op (nets/linear.py says why): w may be a transposed view.
+// At these sizes (n <= B * A rows) oneDNN keeps one kernel per row count, so every step's shape is reused.
+at::Tensor onednn_linear(const at::Tensor& x, const at::Tensor& w) {
+  static const c10::OperatorHandle op =
+      c10::Dispatcher::singleton().findSchemaOrThrow("mkldnn::_linear_pointwise", "");
+  std::vector<c10::IValue> stack{x, w, c10::IValue(), c10::IValue(std::string("none")),
+                                 c10::IValue(c10::List<std::optional<c10::Scalar>>()), c10::IValue(std::string(""))};
+  op.callBoxed(&stack);
+  return stack[0].toTensor();
+}
+
 // Time-major throughout, so that each step's rows are contiguous (batch-first rows T steps apart cost a
 // cache and TLB miss each). gi [T, N, 3H], h0 [N, H], w_hh [3H, H], b_ih, b_hh [3H] -> (hs [T + 1, N, H] with
 // hs[0] = h0, saved [T, N, 4H] = (r, z, n, gh_n) per step for the active rows, empty unless `save`).
@@ -202,7 +213,7 @@ int64_t packed_offsets(const std::vector<int64_t>& rows, std::vector<int64_t>& o
 // so neither padded inputs nor padded outputs are ever built, read or copied.
 std::vector<at::Tensor> gru_forward_packed(const at::Tensor& gi_in, const at::Tensor& h0_in, const at::Tensor& w_hh,
                                            const at::Tensor& b_ih, const at::Tensor& b_hh, bool save,
-                                           const at::Tensor& active) {
+                                           const at::Tensor& active, bool onednn) {
   TORCH_CHECK(gi_in.dim() == 2 && h0_in.dim() == 2, "gru_forward_packed: gi [P, 3H], h0 [N, H]");
   TORCH_CHECK(gi_in.scalar_type() == at::kFloat && h0_in.scalar_type() == at::kFloat, "gru_forward_packed: float32 only");
   const at::Tensor gi = gi_in.contiguous(), h0 = h0_in.contiguous();
@@ -227,8 +238,12 @@ std::vector<at::Tensor> gru_forward_packed(const at::Tensor& gi_in, const at::Te
     if (n == 0) break;  // counts never grow again
     const at::Tensor prev = t == 0 ? h0.narrow(0, 0, n) : hs.narrow(0, off[t - 1], n);
     at::Tensor gh_n = gh.narrow(0, 0, n);
-    at::mm_out(gh_n, prev, w_t);
-    const float* gh_p = gh.data_ptr<float>();
+    if (onednn) {
+      gh_n = onednn_linear(prev, w_hh);
+    } else {
+      at::mm_out(gh_n, prev, w_t);
+    }
+    const float* gh_p = gh_n.data_ptr<float>();
     const float* prev_p = prev.data_ptr<float>();
     const int64_t o = off[t];
     at::parallel_for(0, n, 16, [&](int64_t begin, int64_t end) {
@@ -248,7 +263,8 @@ std::vector<at::Tensor> gru_forward_packed(const at::Tensor& gi_in, const at::Te
 // Gradients of the packed forward. d_hs [P, H]: loss gradient w.r.t. each packed output. Returns (d_gi [P, 3H],
 // d_h0 [N, H], d_w_hh [3H, H], d_b_ih [3H], d_b_hh [3H]).
 std::vector<at::Tensor> gru_backward_packed(const at::Tensor& d_hs_in, const at::Tensor& hs, const at::Tensor& h0_in,
-                                            const at::Tensor& saved, const at::Tensor& w_hh, const at::Tensor& active) {
+                                            const at::Tensor& saved, const at::Tensor& w_hh, const at::Tensor& active,
+                                            bool onednn) {
   const at::Tensor d_hs = d_hs_in.contiguous(), h0 = h0_in.contiguous();
   const int64_t N = h0.size(0), H = h0.size(1), T = active.numel();
   const std::vector<int64_t> rows = step_rows(active, T, N);
@@ -285,7 +301,11 @@ std::vector<at::Tensor> gru_backward_packed(const at::Tensor& d_hs_in, const at:
       }
     });
     at::Tensor dh_n = dh.narrow(0, 0, n);
-    at::addmm_out(dh_n, direct.narrow(0, 0, n), d_gh_t.narrow(0, 0, n), w_hh);
+    if (onednn) {
+      at::add_out(dh_n, direct.narrow(0, 0, n), onednn_linear(d_gh_t.narrow(0, 0, n), w_hh.t()));
+    } else {
+      at::addmm_out(dh_n, direct.narrow(0, 0, n), d_gh_t.narrow(0, 0, n), w_hh);
+    }
   }
   const at::Tensor rz = d_gi.narrow(1, 0, 2 * H);  // strided rows: BLAS reads them in place
   at::Tensor d_w_hh = at::cat({at::mm(rz.t(), h_prev), at::mm(d_gh_n.t(), h_prev)}, 0);
@@ -300,8 +320,8 @@ std::vector<at::Tensor> gru_backward_packed(const at::Tensor& d_hs_in, const at:
 TORCH_LIBRARY(trama_gru, m) {
   m.def("forward(Tensor gi, Tensor h0, Tensor w_hh, Tensor b_ih, Tensor b_hh, bool save, Tensor active) -> Tensor[]");
   m.def("backward(Tensor d_hs, Tensor hs, Tensor saved, Tensor w_hh, Tensor active) -> Tensor[]");
-  m.def("forward_packed(Tensor gi, Tensor h0, Tensor w_hh, Tensor b_ih, Tensor b_hh, bool save, Tensor active) -> Tensor[]");
-  m.def("backward_packed(Tensor d_hs, Tensor hs, Tensor h0, Tensor saved, Tensor w_hh, Tensor active) -> Tensor[]");
+  m.def("forward_packed(Tensor gi, Tensor h0, Tensor w_hh, Tensor b_ih, Tensor b_hh, bool save, Tensor active, bool onednn) -> Tensor[]");
+  m.def("backward_packed(Tensor d_hs, Tensor hs, Tensor h0, Tensor saved, Tensor w_hh, Tensor active, bool onednn) -> Tensor[]");
 }
 
 TORCH_LIBRARY_IMPL(trama_gru, CPU, m) {

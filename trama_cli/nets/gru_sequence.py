@@ -30,6 +30,7 @@ from torch import nn
 
 from trama_cli.errors import UserError
 from trama_cli.nets.kernel_names import GRU_KERNELS
+from trama_cli.nets.linear import current as current_matmul
 from trama_cli.nets.linear import linear
 
 _SOURCE = Path(__file__).with_name("gru_kernel.cpp")
@@ -119,17 +120,22 @@ class _GRUSequence(torch.autograd.Function):
 
 
 class _GRUPacked(torch.autograd.Function):
+    """`onednn`: each step's hidden product on oneDNN (nets/linear.py's backend), else MKL's."""
+
     @staticmethod
-    def forward(ctx, gi, h0, w_hh, b_ih, b_hh, active):  # noqa: ANN001, ANN205
-        hs, saved = torch.ops.trama_gru.forward_packed(gi, h0, w_hh, b_ih, b_hh, True, active)
+    def forward(ctx, gi, h0, w_hh, b_ih, b_hh, active, onednn):  # noqa: ANN001, ANN205
+        hs, saved = torch.ops.trama_gru.forward_packed(gi, h0, w_hh, b_ih, b_hh, True, active, onednn)
         ctx.save_for_backward(hs, h0, saved, w_hh, active)
+        ctx.onednn = onednn
         return hs
 
     @staticmethod
     def backward(ctx, d_hs):  # noqa: ANN001, ANN205
         hs, h0, saved, w_hh, active = ctx.saved_tensors
-        d_gi, d_h0, d_w_hh, d_b_ih, d_b_hh = torch.ops.trama_gru.backward_packed(d_hs, hs, h0, saved, w_hh, active)
-        return d_gi, d_h0, d_w_hh, d_b_ih, d_b_hh, None
+        d_gi, d_h0, d_w_hh, d_b_ih, d_b_hh = torch.ops.trama_gru.backward_packed(
+            d_hs, hs, h0, saved, w_hh, active, ctx.onednn
+        )
+        return d_gi, d_h0, d_w_hh, d_b_ih, d_b_hh, None, None
 
 
 def resolved_kernel(kernel: str) -> str:
@@ -245,9 +251,10 @@ def gru_unroll_packed(
         return packing.pack(out)
     gi = linear(x, rnn.weight_ih_l0)  # [P, 3H]
     params = (rnn.weight_hh_l0, rnn.bias_ih_l0, rnn.bias_hh_l0)
+    onednn = current_matmul() == "onednn"
     if torch.is_grad_enabled() and any(t.requires_grad for t in (gi, h0, *params)):
-        return _GRUPacked.apply(gi, h0.contiguous(), *params, packing.active)
-    hs, _ = torch.ops.trama_gru.forward_packed(gi, h0.contiguous(), *params, False, packing.active)
+        return _GRUPacked.apply(gi, h0.contiguous(), *params, packing.active, onednn)
+    hs, _ = torch.ops.trama_gru.forward_packed(gi, h0.contiguous(), *params, False, packing.active, onednn)
     return hs
 
 
