@@ -158,12 +158,19 @@ def test_loading_the_kernel_leaves_the_processs_float_mode_alone():
 
 
 @needs_kernel
+@pytest.mark.parametrize("matmul", ["aten", "onednn"])
 @pytest.mark.parametrize("steps", [[9, 9, 6, 6, 1, 1, 0], [5, 5, 5], [3, 0, 0]], ids=["mixed", "equal", "one-row"])
-def test_packed_kernel_matches_torch_gru_on_every_packed_slot_with_gradients(steps):
+def test_packed_kernel_matches_torch_gru_on_every_packed_slot_with_gradients(steps, matmul, monkeypatch):
     """The packed kernel reads and writes only the slots inside each row's steps; its outputs there, and every
-    gradient of a loss on them (inputs, h0, weights), are those of torch's GRU over the full grid."""
+    gradient of a loss on them (inputs, h0, weights), are those of torch's GRU over the full grid. With its
+    products on oneDNN too, the weight gradient's operands padded with 5 zero rows."""
+    from trama_cli.nets import linear
     from trama_cli.nets.gru_sequence import SlotPacking, gru_unroll_packed
 
+    if matmul == "onednn" and not torch.backends.mkldnn.is_available():
+        pytest.skip("torch without oneDNN")
+    linear.use(matmul)
+    monkeypatch.setattr(gru_sequence, "padded_rows", lambda m: m + 5)
     torch.manual_seed(5)
     t, n, i, h = 9, len(steps), 5, 8
     rnn = nn.GRU(i, h)

@@ -261,30 +261,42 @@ std::vector<at::Tensor> gru_forward_packed(const at::Tensor& gi_in, const at::Te
 }
 
 // Gradients of the packed forward. d_hs [P, H]: loss gradient w.r.t. each packed output. Returns (d_gi [P, 3H],
-// d_h0 [N, H], d_w_hh [3H, H], d_b_ih [3H], d_b_hh [3H]).
+// d_h0 [N, H], d_w_hh [3H, H], d_b_ih [3H], d_b_hh [3H]). onednn_rows > 0: the products on oneDNN, and all steps'
+// hidden-side gate gradients kept in one [rows, 3H] block (rows = P padded as nets/linear.py's padded_rows, the
+// tail zero) so that the weight gradient is one product of a shape oneDNN has seen before; 0: MKL's, as below.
 std::vector<at::Tensor> gru_backward_packed(const at::Tensor& d_hs_in, const at::Tensor& hs, const at::Tensor& h0_in,
                                             const at::Tensor& saved, const at::Tensor& w_hh, const at::Tensor& active,
-                                            bool onednn) {
+                                            int64_t onednn_rows) {
   const at::Tensor d_hs = d_hs_in.contiguous(), h0 = h0_in.contiguous();
   const int64_t N = h0.size(0), H = h0.size(1), T = active.numel();
   const std::vector<int64_t> rows = step_rows(active, T, N);
   std::vector<int64_t> off;
   const int64_t P = packed_offsets(rows, off);
   TORCH_CHECK(d_hs.size(0) == P && hs.size(0) == P && saved.size(0) == P, "gru_backward_packed: shape mismatch");
-  at::Tensor d_gi = at::empty({P, 3 * H}, d_hs.options());
-  at::Tensor d_gh_n = at::empty({P, H}, d_hs.options());
-  at::Tensor d_gh_t = at::empty({N, 3 * H}, d_hs.options());
+  const bool onednn = onednn_rows > 0;
+  TORCH_CHECK(!onednn || onednn_rows >= P, "gru_backward_packed: onednn_rows below the packed row count");
+  const int64_t R = onednn ? onednn_rows : P;  // rows of the weight-gradient operands
+  const auto opts = d_hs.options();
+  at::Tensor d_gi = at::empty({P, 3 * H}, opts);
+  // MKL: the n third of the hidden-side gate gradients for all steps (r and z thirds are d_gi's), the whole of
+  // one step's in a scratch that stays in cache. oneDNN: all three thirds for all steps (d_gh_all).
+  at::Tensor d_gh_n = onednn ? at::empty({N, H}, opts) : at::empty({P, H}, opts);
+  at::Tensor d_gh_t = at::empty({N, 3 * H}, opts);
+  at::Tensor d_gh_all = onednn ? at::empty({R, 3 * H}, opts) : at::Tensor();
   // dh: gradient w.r.t. a row's state from later steps. A row that a later step does not compute has none, and
   // since counts only shrink over time, no later step ever wrote to it: zero from the start is all it needs.
-  at::Tensor dh = at::zeros({N, H}, d_hs.options());
-  at::Tensor direct = at::empty({N, H}, d_hs.options());
+  at::Tensor dh = at::zeros({N, H}, opts);
+  at::Tensor direct = at::empty({N, H}, opts);
   // Each packed row's input state, for the weight gradient (one matmul over all P rows at the end).
-  at::Tensor h_prev = at::empty({P, H}, d_hs.options());
+  at::Tensor h_prev = at::empty({R, H}, opts);
+  if (R > P) {
+    h_prev.narrow(0, P, R - P).zero_();
+    d_gh_all.narrow(0, P, R - P).zero_();
+  }
   const float* g_out = d_hs.data_ptr<float>();
   const float* sv = saved.data_ptr<float>();
   float* dgi_p = d_gi.data_ptr<float>();
   float* dghn_p = d_gh_n.data_ptr<float>();
-  float* dght_p = d_gh_t.data_ptr<float>();
   for (int64_t t = T - 1; t >= 0; --t) {
     const int64_t n = rows[t];
     if (n == 0) continue;
@@ -294,18 +306,29 @@ std::vector<at::Tensor> gru_backward_packed(const at::Tensor& d_hs_in, const at:
     const float* prev_p = prev_rows.data_ptr<float>();
     const float* dh_p = dh.data_ptr<float>();
     float* direct_p = direct.data_ptr<float>();
+    at::Tensor d_gh_step = onednn ? d_gh_all.narrow(0, o, n) : d_gh_t.narrow(0, 0, n);
+    float* dgh_p = d_gh_step.data_ptr<float>();
+    float* dgn_p = onednn ? dghn_p : dghn_p + o * H;  // oneDNN: a scratch (d_gh_all holds the n third too)
     at::parallel_for(0, n, 16, [&](int64_t begin, int64_t end) {
       for (int64_t i = begin; i < end; ++i) {
         backward_row(sv + (o + i) * 4 * H, prev_p + i * H, g_out + (o + i) * H, dh_p + i * H, dgi_p + (o + i) * 3 * H,
-                     dght_p + i * 3 * H, dghn_p + (o + i) * H, direct_p + i * H, H);
+                     dgh_p + i * 3 * H, dgn_p + i * H, direct_p + i * H, H);
       }
     });
     at::Tensor dh_n = dh.narrow(0, 0, n);
     if (onednn) {
-      at::add_out(dh_n, direct.narrow(0, 0, n), onednn_linear(d_gh_t.narrow(0, 0, n), w_hh.t()));
+      at::add_out(dh_n, direct.narrow(0, 0, n), onednn_linear(d_gh_step, w_hh.t()));
     } else {
-      at::addmm_out(dh_n, direct.narrow(0, 0, n), d_gh_t.narrow(0, 0, n), w_hh);
+      at::addmm_out(dh_n, direct.narrow(0, 0, n), d_gh_step, w_hh);
     }
+  }
+  if (onednn) {
+    // d_w_hh = d_gh_all^T h_prev, as (h_prev^T d_gh_all)^T: oneDNN copies its first operand row-major, and
+    // h_prev is the narrower one. The r and z thirds of d_gh_all's column sums are d_gi's.
+    at::Tensor d_w_hh = onednn_linear(h_prev.t(), d_gh_all.t()).t().contiguous();
+    at::Tensor d_b_hh = d_gh_all.sum(0);
+    at::Tensor d_b_ih = at::cat({d_b_hh.narrow(0, 0, 2 * H), d_gi.narrow(1, 2 * H, H).sum(0)}, 0);
+    return {d_gi, dh, d_w_hh, d_b_ih, d_b_hh};
   }
   const at::Tensor rz = d_gi.narrow(1, 0, 2 * H);  // strided rows: BLAS reads them in place
   at::Tensor d_w_hh = at::cat({at::mm(rz.t(), h_prev), at::mm(d_gh_n.t(), h_prev)}, 0);
@@ -321,7 +344,7 @@ TORCH_LIBRARY(trama_gru, m) {
   m.def("forward(Tensor gi, Tensor h0, Tensor w_hh, Tensor b_ih, Tensor b_hh, bool save, Tensor active) -> Tensor[]");
   m.def("backward(Tensor d_hs, Tensor hs, Tensor saved, Tensor w_hh, Tensor active) -> Tensor[]");
   m.def("forward_packed(Tensor gi, Tensor h0, Tensor w_hh, Tensor b_ih, Tensor b_hh, bool save, Tensor active, bool onednn) -> Tensor[]");
-  m.def("backward_packed(Tensor d_hs, Tensor hs, Tensor h0, Tensor saved, Tensor w_hh, Tensor active, bool onednn) -> Tensor[]");
+  m.def("backward_packed(Tensor d_hs, Tensor hs, Tensor h0, Tensor saved, Tensor w_hh, Tensor active, int onednn_rows) -> Tensor[]");
 }
 
 TORCH_LIBRARY_IMPL(trama_gru, CPU, m) {

@@ -31,7 +31,7 @@ from torch import nn
 from trama_cli.errors import UserError
 from trama_cli.nets.kernel_names import GRU_KERNELS
 from trama_cli.nets.linear import current as current_matmul
-from trama_cli.nets.linear import linear
+from trama_cli.nets.linear import linear, padded_rows
 
 _SOURCE = Path(__file__).with_name("gru_kernel.cpp")
 STALE_LOCK_S = 600.0  # far longer than any build: a lock this old was left by a killed process
@@ -132,8 +132,9 @@ class _GRUPacked(torch.autograd.Function):
     @staticmethod
     def backward(ctx, d_hs):  # noqa: ANN001, ANN205
         hs, h0, saved, w_hh, active = ctx.saved_tensors
+        onednn_rows = padded_rows(hs.shape[0]) if ctx.onednn else 0
         d_gi, d_h0, d_w_hh, d_b_ih, d_b_hh = torch.ops.trama_gru.backward_packed(
-            d_hs, hs, h0, saved, w_hh, active, ctx.onednn
+            d_hs, hs, h0, saved, w_hh, active, onednn_rows
         )
         return d_gi, d_h0, d_w_hh, d_b_ih, d_b_hh, None, None
 

@@ -81,7 +81,21 @@ def _onednn(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None) ->
 
 
 def _pad_rows(x: torch.Tensor, rows: int) -> torch.Tensor:
-    return x if x.shape[0] == rows else F.pad(x, (0, 0, 0, rows - x.shape[0]))
+    """x with zero rows appended up to `rows` (only the new rows are zeroed: F.pad fills the whole tensor first)."""
+    if x.shape[0] == rows:
+        return x
+    out = x.new_empty(rows, x.shape[1])
+    out[: x.shape[0]].copy_(x)
+    out[x.shape[0]:].zero_()
+    return out
+
+
+def _weight_grad(dy: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+    """dy [M, N]^T @ x [M, K] -> [N, K]. oneDNN copies its first operand to row-major (a transposed one here,
+    either way), so the narrower of the two goes first: dW = (x^T dy)^T when K < N."""
+    if x.shape[1] < dy.shape[1]:
+        return _onednn(x.t(), dy.t(), None).t().contiguous()
+    return _onednn(dy.t(), x.t(), None)
 
 
 class _OneDNNLinear(torch.autograd.Function):
@@ -102,7 +116,7 @@ class _OneDNNLinear(torch.autograd.Function):
         dyp = _pad_rows(dy, xp.shape[0])
         need_x, need_w, need_b = ctx.needs_input_grad
         dx = _onednn(dyp, weight.t(), None)[: ctx.rows] if need_x else None
-        dw = _onednn(dyp.t(), xp.t(), None) if need_w else None  # dy^T x: the padded rows add zeros
+        dw = _weight_grad(dyp, xp) if need_w else None  # dy^T x: the padded rows add zeros
         db = dy.sum(0) if ctx.has_bias and need_b else None
         return dx, dw, db
 
