@@ -163,14 +163,15 @@ def test_loading_the_kernel_leaves_the_processs_float_mode_alone():
 def test_packed_kernel_matches_torch_gru_on_every_packed_slot_with_gradients(steps, matmul, monkeypatch):
     """The packed kernel reads and writes only the slots inside each row's steps; its outputs there, and every
     gradient of a loss on them (inputs, h0, weights), are those of torch's GRU over the full grid. With its
-    products on oneDNN too, the weight gradient's operands padded with 5 zero rows."""
+    products on oneDNN too (steps of one row on MKL), the weight gradient's operands padded with 5 zero rows."""
     from trama_cli.nets import linear
     from trama_cli.nets.gru_sequence import SlotPacking, gru_unroll_packed
 
     if matmul == "onednn" and not torch.backends.mkldnn.is_available():
         pytest.skip("torch without oneDNN")
     linear.use(matmul)
-    monkeypatch.setattr(gru_sequence, "padded_rows", lambda m: m + 5)
+    monkeypatch.setattr(linear, "MIN_MACS", 2 * 3 * 8 * 8)  # steps of 2 rows or more on oneDNN
+    monkeypatch.setattr(linear, "padded_rows", lambda m: m + 5)
     torch.manual_seed(5)
     t, n, i, h = 9, len(steps), 5, 8
     rnn = nn.GRU(i, h)

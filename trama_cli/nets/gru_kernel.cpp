@@ -210,10 +210,11 @@ int64_t packed_offsets(const std::vector<int64_t>& rows, std::vector<int64_t>& o
 // The forward above on a packed layout: only the rows each step computes are stored, step after step
 // (active [T] non-increasing, as above). gi [P, 3H] -> (hs [P, H]: each computed row's new state, saved
 // [P, 4H]). A row's state at step t > 0 is its output of step t - 1, which exists since the counts never grow;
-// so neither padded inputs nor padded outputs are ever built, read or copied.
+// so neither padded inputs nor padded outputs are ever built, read or copied. onednn_min_rows > 0: a step of at
+// least that many rows has its hidden product on oneDNN (fewer: MKL's, cheaper per call); 0: always MKL's.
 std::vector<at::Tensor> gru_forward_packed(const at::Tensor& gi_in, const at::Tensor& h0_in, const at::Tensor& w_hh,
                                            const at::Tensor& b_ih, const at::Tensor& b_hh, bool save,
-                                           const at::Tensor& active, bool onednn) {
+                                           const at::Tensor& active, int64_t onednn_min_rows) {
   TORCH_CHECK(gi_in.dim() == 2 && h0_in.dim() == 2, "gru_forward_packed: gi [P, 3H], h0 [N, H]");
   TORCH_CHECK(gi_in.scalar_type() == at::kFloat && h0_in.scalar_type() == at::kFloat, "gru_forward_packed: float32 only");
   const at::Tensor gi = gi_in.contiguous(), h0 = h0_in.contiguous();
@@ -238,7 +239,7 @@ std::vector<at::Tensor> gru_forward_packed(const at::Tensor& gi_in, const at::Te
     if (n == 0) break;  // counts never grow again
     const at::Tensor prev = t == 0 ? h0.narrow(0, 0, n) : hs.narrow(0, off[t - 1], n);
     at::Tensor gh_n = gh.narrow(0, 0, n);
-    if (onednn) {
+    if (onednn_min_rows > 0 && n >= onednn_min_rows) {
       gh_n = onednn_linear(prev, w_hh);
     } else {
       at::mm_out(gh_n, prev, w_t);
@@ -261,12 +262,13 @@ std::vector<at::Tensor> gru_forward_packed(const at::Tensor& gi_in, const at::Te
 }
 
 // Gradients of the packed forward. d_hs [P, H]: loss gradient w.r.t. each packed output. Returns (d_gi [P, 3H],
-// d_h0 [N, H], d_w_hh [3H, H], d_b_ih [3H], d_b_hh [3H]). onednn_rows > 0: the products on oneDNN, and all steps'
-// hidden-side gate gradients kept in one [rows, 3H] block (rows = P padded as nets/linear.py's padded_rows, the
-// tail zero) so that the weight gradient is one product of a shape oneDNN has seen before; 0: MKL's, as below.
+// d_h0 [N, H], d_w_hh [3H, H], d_b_ih [3H], d_b_hh [3H]). onednn_rows > 0: the products on oneDNN (a step's only
+// from onednn_min_rows rows, as in the forward), and all steps' hidden-side gate gradients kept in one [rows, 3H]
+// block (rows = P padded as nets/linear.py's padded_rows, the tail zero) so that the weight gradient is one
+// product of a shape oneDNN has seen before; 0: MKL's, as below.
 std::vector<at::Tensor> gru_backward_packed(const at::Tensor& d_hs_in, const at::Tensor& hs, const at::Tensor& h0_in,
                                             const at::Tensor& saved, const at::Tensor& w_hh, const at::Tensor& active,
-                                            int64_t onednn_rows) {
+                                            int64_t onednn_rows, int64_t onednn_min_rows) {
   const at::Tensor d_hs = d_hs_in.contiguous(), h0 = h0_in.contiguous();
   const int64_t N = h0.size(0), H = h0.size(1), T = active.numel();
   const std::vector<int64_t> rows = step_rows(active, T, N);
@@ -316,7 +318,7 @@ std::vector<at::Tensor> gru_backward_packed(const at::Tensor& d_hs_in, const at:
       }
     });
     at::Tensor dh_n = dh.narrow(0, 0, n);
-    if (onednn) {
+    if (onednn && n >= onednn_min_rows) {
       at::add_out(dh_n, direct.narrow(0, 0, n), onednn_linear(d_gh_step, w_hh.t()));
     } else {
       at::addmm_out(dh_n, direct.narrow(0, 0, n), d_gh_step, w_hh);
@@ -343,8 +345,8 @@ std::vector<at::Tensor> gru_backward_packed(const at::Tensor& d_hs_in, const at:
 TORCH_LIBRARY(trama_gru, m) {
   m.def("forward(Tensor gi, Tensor h0, Tensor w_hh, Tensor b_ih, Tensor b_hh, bool save, Tensor active) -> Tensor[]");
   m.def("backward(Tensor d_hs, Tensor hs, Tensor saved, Tensor w_hh, Tensor active) -> Tensor[]");
-  m.def("forward_packed(Tensor gi, Tensor h0, Tensor w_hh, Tensor b_ih, Tensor b_hh, bool save, Tensor active, bool onednn) -> Tensor[]");
-  m.def("backward_packed(Tensor d_hs, Tensor hs, Tensor h0, Tensor saved, Tensor w_hh, Tensor active, int onednn_rows) -> Tensor[]");
+  m.def("forward_packed(Tensor gi, Tensor h0, Tensor w_hh, Tensor b_ih, Tensor b_hh, bool save, Tensor active, int onednn_min_rows) -> Tensor[]");
+  m.def("backward_packed(Tensor d_hs, Tensor hs, Tensor h0, Tensor saved, Tensor w_hh, Tensor active, int onednn_rows, int onednn_min_rows) -> Tensor[]");
 }
 
 TORCH_LIBRARY_IMPL(trama_gru, CPU, m) {

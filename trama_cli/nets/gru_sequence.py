@@ -29,9 +29,8 @@ import torch
 from torch import nn
 
 from trama_cli.errors import UserError
+from trama_cli.nets import linear as matmuls
 from trama_cli.nets.kernel_names import GRU_KERNELS
-from trama_cli.nets.linear import current as current_matmul
-from trama_cli.nets.linear import linear, padded_rows
 
 _SOURCE = Path(__file__).with_name("gru_kernel.cpp")
 STALE_LOCK_S = 600.0  # far longer than any build: a lock this old was left by a killed process
@@ -119,22 +118,30 @@ class _GRUSequence(torch.autograd.Function):
         return d_gi, d_h0, d_w_hh, d_b_ih, d_b_hh, None
 
 
+def onednn_min_rows(w_hh: torch.Tensor) -> int:
+    """From how many rows a GRU step's hidden product goes to oneDNN (nets/linear.py's MIN_MACS, its backend):
+    0 = never."""
+    if matmuls.current() != "onednn":
+        return 0
+    return max(1, -(-matmuls.MIN_MACS // w_hh.numel()))
+
+
 class _GRUPacked(torch.autograd.Function):
-    """`onednn`: each step's hidden product on oneDNN (nets/linear.py's backend), else MKL's."""
+    """`min_rows`: `onednn_min_rows` (0: every product on MKL)."""
 
     @staticmethod
-    def forward(ctx, gi, h0, w_hh, b_ih, b_hh, active, onednn):  # noqa: ANN001, ANN205
-        hs, saved = torch.ops.trama_gru.forward_packed(gi, h0, w_hh, b_ih, b_hh, True, active, onednn)
+    def forward(ctx, gi, h0, w_hh, b_ih, b_hh, active, min_rows):  # noqa: ANN001, ANN205
+        hs, saved = torch.ops.trama_gru.forward_packed(gi, h0, w_hh, b_ih, b_hh, True, active, min_rows)
         ctx.save_for_backward(hs, h0, saved, w_hh, active)
-        ctx.onednn = onednn
+        ctx.min_rows = min_rows
         return hs
 
     @staticmethod
     def backward(ctx, d_hs):  # noqa: ANN001, ANN205
         hs, h0, saved, w_hh, active = ctx.saved_tensors
-        onednn_rows = padded_rows(hs.shape[0]) if ctx.onednn else 0
+        onednn_rows = matmuls.padded_rows(hs.shape[0]) if ctx.min_rows else 0
         d_gi, d_h0, d_w_hh, d_b_ih, d_b_hh = torch.ops.trama_gru.backward_packed(
-            d_hs, hs, h0, saved, w_hh, active, onednn_rows
+            d_hs, hs, h0, saved, w_hh, active, onednn_rows, ctx.min_rows
         )
         return d_gi, d_h0, d_w_hh, d_b_ih, d_b_hh, None, None
 
@@ -250,12 +257,12 @@ def gru_unroll_packed(
     if not _use_kernel(rnn, x, kernel):
         out, _ = gru_unroll(rnn, packing.unpack(x), h0, "aten")
         return packing.pack(out)
-    gi = linear(x, rnn.weight_ih_l0)  # [P, 3H]
+    gi = matmuls.linear(x, rnn.weight_ih_l0)  # [P, 3H]
     params = (rnn.weight_hh_l0, rnn.bias_ih_l0, rnn.bias_hh_l0)
-    onednn = current_matmul() == "onednn"
+    min_rows = onednn_min_rows(rnn.weight_hh_l0)
     if torch.is_grad_enabled() and any(t.requires_grad for t in (gi, h0, *params)):
-        return _GRUPacked.apply(gi, h0.contiguous(), *params, packing.active, onednn)
-    hs, _ = torch.ops.trama_gru.forward_packed(gi, h0.contiguous(), *params, False, packing.active, onednn)
+        return _GRUPacked.apply(gi, h0.contiguous(), *params, packing.active, min_rows)
+    hs, _ = torch.ops.trama_gru.forward_packed(gi, h0.contiguous(), *params, False, packing.active, min_rows)
     return hs
 
 
@@ -277,7 +284,7 @@ def gru_unroll(
         out, h_t = torch.gru(x, h0[None], weights, True, 1, 0.0, rnn.training, False, False)
         return out, h_t[0]
     # [T, N, 3H]: all input projections in one matmul; the kernel adds their bias (no bias-filled output first).
-    gi = linear(x, rnn.weight_ih_l0)
+    gi = matmuls.linear(x, rnn.weight_ih_l0)
     active = torch.empty(0, dtype=torch.long) if steps is None else active_rows(steps.long().cpu(), x.shape[0])
     params = (rnn.weight_hh_l0, rnn.bias_ih_l0, rnn.bias_hh_l0)
     if torch.is_grad_enabled() and any(t.requires_grad for t in (gi, h0, *params)):
