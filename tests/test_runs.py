@@ -163,3 +163,18 @@ def test_each_session_records_the_code_it_ran(tmp_path):
     assert [s["command"][-1] for s in sessions] == ["train", "--resume"]
     assert all(s["git_commit"] == head for s in sessions)
     assert all(isinstance(s["git_dirty"], bool) for s in sessions) or head is None
+
+
+def test_a_config_written_before_cpu_matmul_existed_reads_as_torchs_own_products(tmp_path):
+    """Old run folders (committed results among them) resume and evaluate with the products they trained with;
+    a config that names the setting keeps it, and one with no learner section gets the default."""
+    from trama_cli.config import config_to_yaml
+
+    text = config_to_yaml(Config(task="surcomb4"))
+    assert "cpu_matmul: auto" in text
+    old = text.replace("  cpu_matmul: auto\n", "")
+    assert "cpu_matmul" not in old
+    assert load_config_yaml(old).learner.cpu_matmul == "aten"
+    assert load_config_yaml(text).learner.cpu_matmul == "auto"
+    assert load_config_yaml(text.replace("cpu_matmul: auto", "cpu_matmul: onednn")).learner.cpu_matmul == "onednn"
+    assert load_config_yaml("task: surcomb4\n").learner.cpu_matmul == "auto"

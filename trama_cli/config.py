@@ -98,7 +98,8 @@ class LearnerConfig:
     """Which library runs the networks' larger CPU matrix products (nets/linear.py): "auto" = oneDNN on
     x86-64 where torch has it (2-2.5x MKL's speed on AMD cores, where MKL takes its AVX2 path), else
     torch's default; "onednn"; "aten" = torch's default (MKL), as every run before this setting existed.
-    The same maths up to float rounding; a run keeps its choice on resume."""
+    The same maths up to float rounding; a run keeps its choice on resume, and a config.yaml written before
+    this setting existed reads as "aten" (load_config_yaml)."""
 
     timeout_is_terminal: bool = True
     """True: an episode that hits the time limit is terminal, no bootstrap (the authors' code and every
@@ -331,11 +332,18 @@ def config_from_dict(data: dict[str, Any], cls: type = Config, prefix: str = "")
 
 
 def load_config_yaml(text: str) -> Config:
+    """A config.yaml (a run folder's, a model's, one `trama sweep` wrote). One written before
+    learner.cpu_matmul existed reads it as "aten": its run's products were torch's own, so its resume and its
+    evaluations stay what they were."""
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as err:
         raise UserError(f"config.yaml is not valid YAML ({err.__class__.__name__}); restore it or rerun") from None
-    return config_from_dict(data or {})
+    data = data or {}
+    learner = data.get("learner") if isinstance(data, dict) else None
+    if isinstance(learner, dict) and "cpu_matmul" not in learner:
+        data = {**data, "learner": {**learner, "cpu_matmul": "aten"}}
+    return config_from_dict(data)
 
 
 def apply_overrides(cfg: Config, overrides: list[str]) -> Config:
