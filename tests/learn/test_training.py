@@ -60,9 +60,18 @@ def test_same_seed_same_metrics_and_different_seed_differs(tmp_path, make_config
     assert outs[0] != outs[2]
 
 
-def test_resume_after_interruption_continues_exactly(tmp_path, make_config, make_cue_factory):
+@pytest.mark.parametrize("cpu_matmul", ["aten", "onednn"])
+def test_resume_after_interruption_continues_exactly(tmp_path, make_config, make_cue_factory, cpu_matmul, monkeypatch):
+    """Also with every product on oneDNN (even this test's tiny ones, rows padded from 4 on)."""
+    if cpu_matmul == "onednn":
+        if not torch.backends.mkldnn.is_available():
+            pytest.skip("torch without oneDNN")
+        from trama_cli.nets import linear
+
+        monkeypatch.setattr(linear, "MIN_MACS", 0)
+        monkeypatch.setattr(linear, "_EXACT_ROWS", 4)
     factory = make_cue_factory()
-    cfg = make_config("qmix", t_max=1000)
+    cfg = make_config("qmix", t_max=1000, extra=[f"learner.cpu_matmul={cpu_matmul}"])
     full = RunFolder.create(tmp_path / "full", cfg)
     train(cfg, full, factory)
 
