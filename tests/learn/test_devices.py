@@ -126,7 +126,8 @@ def tensors_of(obj):
     """Every tensor of a module or optimiser (parameters, buffers, optimiser state)."""
     if isinstance(obj, torch.nn.Module):
         return list(obj.parameters()) + list(obj.buffers())
-    return [v for state in obj.state.values() for v in state.values() if isinstance(v, torch.Tensor) and v.dim() > 0]
+    state = obj.state_dict()["state"]  # torch.optim's and the learner's RMSprop (learn/rmsprop.py) alike
+    return [v for entry in state.values() for v in entry.values() if isinstance(v, torch.Tensor) and v.dim() > 0]
 
 
 @pytest.mark.parametrize(

@@ -18,6 +18,7 @@ from torch import nn
 from trama_cli.config import LearnerConfig
 from trama_cli.learn.episodes import Episodes
 from trama_cli.learn.methods import AgentValues, Method, TDTerms
+from trama_cli.learn.rmsprop import RMSprop
 from trama_cli.nets.agent import RNNAgent, build_agent_inputs
 from trama_cli.nets.mixers import Mixer
 
@@ -92,7 +93,7 @@ class QLearner:
         self.params = list(agent.parameters()) + list(mixer.parameters())
         for module in method.rl_modules():
             self.params += list(module.parameters())
-        self.optimiser = torch.optim.RMSprop(self.params, lr=cfg.lr, alpha=cfg.optim_alpha, eps=cfg.optim_eps)
+        self.optimiser = RMSprop(self.params, lr=cfg.lr, alpha=cfg.optim_alpha, eps=cfg.optim_eps)
         self.updates = 0
 
     def update(self, batch: Episodes) -> dict[str, float]:
