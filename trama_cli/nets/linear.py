@@ -6,8 +6,9 @@ shapes (forward and input gradient; 1.2-1.8x for the weight gradient), so most o
 its matmuls, shrinks. The maths is the same; only float rounding differs (README, "Measured").
 
 `linear(x, weight, bias)` is F.linear's contract; `Linear` is nn.Linear with it (the same parameters and
-state_dict). Which backend runs is one process-wide switch, `use(name)` ("onednn" or "aten"), which the
-training loop sets from `learner.cpu_matmul` (config.py): a setting of the process like its thread count,
+state_dict). Which backend runs is one process-wide switch, `use(name)` ("onednn" or "aten"), which
+learn/build.py's `build_agent_and_method` sets from `learner.cpu_matmul` (config.py) for training and
+evaluation alike (nets/gru_sequence.py reads it too, for the GRU kernel's steps): a setting of the process like its thread count,
 since every net the run builds must round the same way. Products that stay on ATen whatever the switch:
 anything off the CPU or not float32, and small ones (below `MIN_MACS`, where oneDNN's ~12 us per call
 costs more than its faster kernel saves: the rollouts' per-step layers).
