@@ -12,6 +12,9 @@
 #   TRAMA (default ~/trama-exp/.venv/bin/trama, the frozen clone's).
 #   PARALLEL (default 1): runs of a grid at once. 2 gives this lane both cores (each run still one thread);
 #   baselines_lane.sh then waits for this one, which ends issue 25's runs sooner at no cost to issue 24's.
+#   FROM (default: the first): the grid's file name to start the queue at. A machine that lost ~/trama-runs would
+#   otherwise retrain grids whose summaries are already committed in results/ (a sweep skips only the runs whose
+#   folders it finds).
 set -euo pipefail
 parallel="${PARALLEL:-1}"
 case "$parallel" in 1|2) ;; *) echo "$(basename "$0"): PARALLEL must be 1 or 2, got $parallel" >&2; exit 2;; esac
@@ -34,6 +37,13 @@ for item in "${queue[@]}"; do
   read -r grid runs <<<"$item"
   [ -f "$grid" ] || { echo "evidence_lane.sh: no grid $grid" >&2; exit 2; }
 done
+if [ -n "${FROM:-}" ]; then
+  for i in "${!queue[@]}"; do
+    read -r grid runs <<<"${queue[$i]}"
+    if [ "$(basename "$grid")" = "$FROM" ]; then queue=("${queue[@]:$i}"); break; fi
+    [ "$i" = $((${#queue[@]} - 1)) ] && { echo "evidence_lane.sh: FROM=$FROM names no grid of the queue" >&2; exit 2; }
+  done
+fi
 cd "$HOME"  # nothing to import from here (the sweep also starts its runs with python -P)
 echo "$(date -u +%FT%TZ) lane: training with $trama ($(git -C "$(dirname "$trama")/../.." rev-parse --short HEAD 2>/dev/null || echo '?'))"
 for item in "${queue[@]}"; do

@@ -44,6 +44,20 @@ def test_a_lane_refuses_a_parallel_it_cannot_mean_before_training_anything(lane,
     assert not (tmp_path / "calls.log").exists()
 
 
+def test_the_evidence_lane_starts_its_queue_at_the_grid_from_names(tmp_path):
+    done = run_lane(LANES[0], tmp_path, FROM="qplex_seeds01.yaml")
+    assert done.returncode == 0, done.stderr
+    grids = [c.split()[1].rsplit("/", 1)[-1] for c in (tmp_path / "calls.log").read_text().splitlines()]
+    assert grids == ["qplex_seeds01.yaml", "trama_released_seeds23.yaml", "qplex_seeds23.yaml"]
+
+
+def test_the_evidence_lane_refuses_a_from_that_names_no_grid_before_training_anything(tmp_path):
+    done = run_lane(LANES[0], tmp_path, FROM="qplex_seeds45.yaml")
+    assert done.returncode == 2
+    assert done.stderr.strip() == "evidence_lane.sh: FROM=qplex_seeds45.yaml names no grid of the queue"
+    assert not (tmp_path / "calls.log").exists()
+
+
 def slow_fake_trama(tmp_path: Path) -> Path:
     """A `trama` whose sweep runs until SIGTERM, logging its start and every SIGTERM it gets."""
     log = tmp_path / "sweeps.log"

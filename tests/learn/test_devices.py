@@ -126,7 +126,7 @@ def tensors_of(obj):
     """Every tensor of a module or optimiser (parameters, buffers, optimiser state)."""
     if isinstance(obj, torch.nn.Module):
         return list(obj.parameters()) + list(obj.buffers())
-    state = obj.state_dict()["state"]  # torch.optim's and the learner's RMSprop (learn/rmsprop.py) alike
+    state = obj.state_dict()["state"]  # torch.optim's and the learner's RMSprop (nets/optimisers.py) alike
     return [v for entry in state.values() for v in entry.values() if isinstance(v, torch.Tensor) and v.dim() > 0]
 
 

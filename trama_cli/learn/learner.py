@@ -18,9 +18,9 @@ from torch import nn
 from trama_cli.config import LearnerConfig
 from trama_cli.learn.episodes import Episodes
 from trama_cli.learn.methods import AgentValues, Method, TDTerms
-from trama_cli.learn.rmsprop import RMSprop
 from trama_cli.nets.agent import RNNAgent, build_agent_inputs
 from trama_cli.nets.mixers import Mixer
+from trama_cli.nets.optimisers import RMSprop
 
 
 def chosen_q(q: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:

@@ -32,6 +32,7 @@ from trama_cli.learn.learner import QLearner, batch_agent_inputs
 from trama_cli.learn.methods import EnvSpec
 from trama_cli.methods.factorisation import QPLEX, VDN
 from trama_cli.nets.agent import RNNAgent, agent_input_dim
+from trama_cli.nets.optimisers import Adam
 
 INTRINSIC_FIELD = "emc_intrinsic"  # [B, T] intrinsic reward of each sampled transition
 MEMORY_TARGET_FIELD = "emc_memory_target"  # [B, T] r_t + gamma H(phi(s_{t+1})) (0 where not found)
@@ -76,7 +77,7 @@ class EMC(QPLEX):
         self.ext_learner = QLearner(ext_agent, vdn.build_mixer(), vdn, cfg.learner)
         self.soft_target = copy.deepcopy(ext_agent).requires_grad_(False)
         self.predictor = RNNAgent(in_dim, spec.n_actions, hidden)
-        self.predictor_optimiser = torch.optim.Adam(self.predictor.parameters(), lr=cfg.learner.lr)
+        self.predictor_optimiser = Adam(self.predictor.parameters(), lr=cfg.learner.lr)
         self.curiosity_coef = e.curiosity_coef
         self.last_decay_t_env = 0
         self._rows: dict[str, float] = {}

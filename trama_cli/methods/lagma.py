@@ -26,6 +26,7 @@ from trama_cli.learn.buffer import ReplayBuffer
 from trama_cli.learn.episodes import Episodes, state_mask
 from trama_cli.learn.methods import EnvSpec
 from trama_cli.methods.factorisation import QMIX
+from trama_cli.nets.optimisers import Adam
 from trama_cli.nets.vqvae import StateVQVAE, codes_in_use
 from trama_cli.trama.coverage import batch_coverage_weights
 from trama_cli.trama.vqvae_step import vqvae_step
@@ -80,7 +81,7 @@ class LAGMA(QMIX):
         g = cfg.lagma.resolved(None)  # task_defaults.resolve filled "auto"; an explicit dense/sparse fills here
         self.lc = g
         self.vqvae = StateVQVAE(spec.state_dim, latent_dim=g.latent_dim, n_codes=g.n_codes, hidden_dim=g.vqvae_hidden_dim)
-        self.vq_optimiser = torch.optim.Adam(self.vqvae.parameters(), lr=g.vqvae_lr)
+        self.vq_optimiser = Adam(self.vqvae.parameters(), lr=g.vqvae_lr)
         self.code_values = CodeValues(g.n_codes, g.value_buffer_size)
         self.sequences = GoalSequences(g.n_codes, g.top_k_sequences, spec.episode_limit + 1)
         self.last_vq_step_episode = 0

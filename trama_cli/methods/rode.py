@@ -52,6 +52,7 @@ from trama_cli.learn.methods import EnvSpec, RolloutContext
 from trama_cli.methods.factorisation import QMIX
 from trama_cli.nets.agent import agent_input_dim, epsilon_greedy, greedy_actions
 from trama_cli.nets.mixers import Mixer, QMixer
+from trama_cli.nets.optimisers import RMSprop
 
 ROLE_FIELD = "rode_role"  # [B, T+1, A] the role each agent acted under (-1 where it did not act)
 # [B] True for an episode stored before the role space formed: its stored roles are placeholders (every action)
@@ -97,7 +98,7 @@ class RODE(QMIX):
         self.encoder = ActionEncoder(spec.obs_dim, spec.n_agents, spec.n_actions, rc.action_latent_dim,
                                      rc.state_latent_dim)
         lc = cfg.learner
-        self.encoder_optimiser = torch.optim.RMSprop(self.encoder.parameters(), lr=rc.encoder_lr, alpha=lc.optim_alpha,
+        self.encoder_optimiser = RMSprop(self.encoder.parameters(), lr=rc.encoder_lr, alpha=lc.optim_alpha,
                                                      eps=lc.optim_eps)
         self.agent: RodeAgent | None = None  # the learner's online agent, whose action_latents the role space sets
         self.t_env = 0  # the t_env of the next training round (on_episodes_stored)

@@ -35,6 +35,7 @@ from trama_cli.learn.buffer import ReplayBuffer
 from trama_cli.learn.episodes import BufferField, Episodes, state_mask
 from trama_cli.learn.methods import EnvSpec, Method, RolloutContext
 from trama_cli.nets.agent import IndexedExtra, agent_input_dim
+from trama_cli.nets.optimisers import Adam
 from trama_cli.nets.trajectory_class import (
     ClassPredictor,
     ClassRepresentation,
@@ -96,7 +97,7 @@ class TramaMethod(Method):
         self.vqvae = StateVQVAE(
             spec.state_dim, latent_dim=t.latent_dim, n_codes=t.n_codes, hidden_dim=t.vqvae_hidden_dim
         )
-        self.vq_optimiser = torch.optim.Adam(self.vqvae.parameters(), lr=t.vqvae_lr)
+        self.vq_optimiser = Adam(self.vqvae.parameters(), lr=t.vqvae_lr)
         sub_seed = int(torch.randint(2**31 - 1, (1,), generator=generator, device=generator.device))
         self.clusterer = TrajectoryClusterer.from_config(t, seed=sub_seed)  # owns the current n_cl from here on
         self.classifier = ClassifierTrainer.from_config(t, seed=sub_seed + 1)

@@ -16,6 +16,7 @@ import torch
 from threadpoolctl import threadpool_limits
 
 from trama_cli.devices import HOST
+from trama_cli.nets.optimisers import Adam
 from trama_cli.nets.trajectory_class import TrajectoryClassifier
 from trama_cli.trama.classifier_numpy import train_relu_mlp
 from trama_cli.trama.config import TramaConfig
@@ -52,7 +53,7 @@ class ClassifierTrainer:
         self.standardise = standardise
         self.seed = seed
         self.model: TrajectoryClassifier | None = None  # None until the first clustering
-        self.optimizer: torch.optim.Adam | None = None
+        self.optimizer: Adam | None = None
         self.n_fits = 0
 
     @classmethod
@@ -75,7 +76,7 @@ class ClassifierTrainer:
         with torch.random.fork_rng(devices=[]), HOST:  # f_psi lives and trains on the host, whatever the run's device
             torch.manual_seed(self.seed * 1009 + n_cl)
             self.model = TrajectoryClassifier(self.latent_dim, n_cl)
-        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=self.lr)
+        self.optimizer = Adam(self.model.parameters(), lr=self.lr)
 
     def fit(self, embeddings: torch.Tensor, labels: torch.Tensor, n_cl: int) -> float:
         """Cross-entropy training on (embedding [M, d], label [M] long in [0, n_cl)); returns the mean loss

@@ -6,7 +6,8 @@ computes the same maths as `F.cross_entropy` (mean over the minibatch) followed 
 its defaults (betas, eps, bias correction; no weight decay, amsgrad or maximize), with the same minibatches
 in the same order; tests/trama/test_trama_classifier.py checks it against that autograd loop.
 
-The module's parameters and the optimiser's state stay where torch keeps them: `PackedAdam` copies them into
+The module's parameters and the optimiser's state (nets/optimisers.py's Adam or torch.optim.Adam: the same
+layout) stay where torch keeps them: `PackedAdam` copies them into
 flat buffers for one fit and back afterwards, so `state_dict`s and checkpoints keep torch's format.
 """
 
@@ -16,12 +17,14 @@ import numpy as np
 import torch
 from torch import nn
 
+from trama_cli.nets.optimisers import Adam
+
 
 class PackedAdam:
     """Parameters, gradients and Adam moments of a list of parameters, each packed into one flat float32
     array (shapes [P]) with per-parameter views, for the duration of one training call."""
 
-    def __init__(self, optimizer: torch.optim.Adam) -> None:
+    def __init__(self, optimizer: Adam | torch.optim.Adam) -> None:
         if len(optimizer.param_groups) != 1:
             raise ValueError("expected an Adam optimiser with a single parameter group")
         group = optimizer.param_groups[0]
@@ -104,7 +107,7 @@ def linear_layers(net: nn.Sequential) -> list[nn.Linear]:
 
 def train_relu_mlp(
     net: nn.Sequential,
-    optimizer: torch.optim.Adam,
+    optimizer: Adam | torch.optim.Adam,
     x: torch.Tensor,
     y: torch.Tensor,
     *,

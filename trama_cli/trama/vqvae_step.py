@@ -5,12 +5,13 @@ from __future__ import annotations
 import torch
 
 from trama_cli import schema
+from trama_cli.nets.optimisers import Adam
 from trama_cli.nets.vqvae import StateVQVAE
 
 
 def vqvae_step(
     vqvae: StateVQVAE,
-    optimiser: torch.optim.Optimizer,
+    optimiser: Adam,
     state: torch.Tensor,
     mask: torch.Tensor,
     weights: torch.Tensor,
