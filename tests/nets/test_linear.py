@@ -145,3 +145,44 @@ def test_linear_module_keeps_nn_linear_parameters_and_state_dict():
     assert ours.state_dict().keys() == theirs.state_dict().keys()
     for a, b in zip(ours.state_dict().values(), theirs.state_dict().values(), strict=True):
         assert torch.equal(a, b)
+
+
+def _trama_nets_loss(backend: str) -> tuple[float, list[torch.Tensor]]:
+    """TRAMA's VQ-VAE loss plus its class predictor's and class representation's outputs on one backend;
+    (loss, gradients of every parameter)."""
+    from trama_cli.nets.trajectory_class import ClassPredictor, ClassRepresentation
+    from trama_cli.nets.vqvae import StateVQVAE
+
+    torch.manual_seed(0)
+    vq, pred, rep = StateVQVAE(30, n_codes=16), ClassPredictor(20, 4), ClassRepresentation(4)
+    g = torch.Generator().manual_seed(1)
+    states, x = torch.randn(6, 9, 30, generator=g), torch.randn(3, 7, 5, 20, generator=g)
+    mask = torch.ones(6, 9, dtype=torch.bool)
+    mask[2, 5:] = False
+    weights = torch.softmax(torch.randn(6, 9, 16, generator=g), -1)
+    linear.use(backend)
+    try:
+        vq_loss, _ = vq.loss(states, mask, weights)
+        logits, _ = pred(x, steps=torch.tensor([7, 4, 2]))
+        g_k = rep(logits.argmax(-1))
+        loss = vq_loss.total + logits.square().mean() + g_k.square().mean()
+        params = [*vq.parameters(), *pred.parameters(), *rep.parameters()]
+        for part in (vq_loss.total, logits, g_k):  # each net's own products
+            assert on_onednn(part) == (backend == "onednn")
+        return float(loss), list(torch.autograd.grad(loss, params, allow_unused=True))
+    finally:
+        linear.use("aten")
+
+
+@needs_onednn
+def test_trama_nets_products_run_on_onednn_and_give_atens_numbers(monkeypatch):
+    monkeypatch.setattr(linear, "MIN_MACS", 0)
+    monkeypatch.setattr(linear, "_EXACT_ROWS", 4)
+    loss_aten, grads_aten = _trama_nets_loss("aten")
+    loss_onednn, grads_onednn = _trama_nets_loss("onednn")
+    assert loss_onednn == pytest.approx(loss_aten, rel=1e-5)
+    for g, g_aten in zip(grads_onednn, grads_aten, strict=True):
+        if g_aten is None:
+            assert g is None
+            continue
+        assert float((g - g_aten).abs().max() / g_aten.abs().max().clamp(min=1e-8)) < 1e-5

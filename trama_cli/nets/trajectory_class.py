@@ -13,6 +13,7 @@ from torch import nn
 
 from trama_cli.nets.agent import gru_step
 from trama_cli.nets.gru_sequence import SlotPacking, gru_unroll, gru_unroll_packed
+from trama_cli.nets.linear import Linear
 
 
 class ClassPredictor(nn.Module):
@@ -21,9 +22,9 @@ class ClassPredictor(nn.Module):
     def __init__(self, input_dim: int, n_cl: int, *, hidden_dim: int = 64) -> None:
         super().__init__()
         self.input_dim, self.n_cl, self.hidden_dim = input_dim, n_cl, hidden_dim
-        self.fc_in = nn.Linear(input_dim, hidden_dim)
+        self.fc_in = Linear(input_dim, hidden_dim)
         self.gru = nn.GRU(hidden_dim, hidden_dim, batch_first=True)
-        self.fc_out = nn.Linear(hidden_dim, n_cl)
+        self.fc_out = Linear(hidden_dim, n_cl)
 
     def initial_hidden(self, batch: int, n_agents: int, device: torch.device | None = None) -> torch.Tensor:
         """Zeros [B, A, H]: the hidden state at an episode's start."""
@@ -139,7 +140,7 @@ class ClassRepresentation(nn.Module):
             raise ValueError(f"mode must be 'mlp' or 'one_hot' (got {mode!r})")
         self.n_cl, self.mode, self.frozen = n_cl, mode, frozen
         self.net = (
-            nn.Sequential(nn.Linear(n_cl, dim), nn.ReLU(), nn.Linear(dim, dim)) if mode == "mlp" else None
+            nn.Sequential(Linear(n_cl, dim), nn.ReLU(), Linear(dim, dim)) if mode == "mlp" else None
         )
         self.out_dim = dim if mode == "mlp" else n_cl
         if frozen and self.net is not None:
@@ -174,6 +175,7 @@ class TrajectoryClassifier(nn.Module):
     def __init__(self, latent_dim: int, n_cl: int) -> None:
         super().__init__()
         self.latent_dim, self.n_cl = latent_dim, n_cl
+        # nn.Linear, not nets/linear.py's: f_psi trains in numpy (trama/classifier_numpy.py) and predicts few rows
         self.net = nn.Sequential(
             nn.Linear(latent_dim, 64), nn.ReLU(), nn.Linear(64, 32), nn.ReLU(), nn.Linear(32, n_cl)
         )

@@ -18,6 +18,8 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
+from trama_cli.nets.linear import Linear
+
 PAD_CODE = -1  # code index stored for timesteps past an episode's end
 
 
@@ -40,7 +42,7 @@ class VQLoss:
 
 def _mlp(n_in: int, hidden: int, n_out: int) -> nn.Sequential:
     return nn.Sequential(
-        nn.Linear(n_in, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(), nn.Linear(hidden, n_out)
+        Linear(n_in, hidden), nn.ReLU(), Linear(hidden, hidden), nn.ReLU(), Linear(hidden, n_out)
     )
 
 
