@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # Issue 24's runs, one lane after issue 25's: the five later baselines on surcomb4 to 1M, 2 seeds each, one run at
 # a time on one torch thread, niced, from a clone frozen at one commit (each run's run.json names it; MASER seed 0
-# trained at ed42a44, every later run at 6a8f1ae, results/surcomb4_1000000/README.md says why):
-#   git clone -q /work/main ~/trama-exp-baselines && git -C ~/trama-exp-baselines checkout -q --detach 6a8f1ae
+# trained at ed42a44, every later run at f588f5d, results/surcomb4_1000000/README.md says why):
+#   git clone -q /work/main ~/trama-exp-baselines && git -C ~/trama-exp-baselines checkout -q --detach f588f5d
 #   python3 -m venv ~/trama-exp-baselines/.venv
 #   ~/trama-exp-baselines/.venv/bin/pip install -q -c ~/trama-exp-baselines/constraints.txt -e ~/trama-exp-baselines
 #   setsid nohup results/baselines_lane.sh >> ~/trama-runs/baselines_lane.log 2>&1 < /dev/null &
