@@ -114,3 +114,18 @@ def test_adam_refuses_a_state_dict_with_settings_it_does_not_implement():
     amsgrad = torch.optim.Adam([p.detach().clone().requires_grad_(True) for p in params], amsgrad=True)
     with pytest.raises(ValueError, match="amsgrad"):
         Adam(params).load_state_dict(amsgrad.state_dict())
+
+
+def test_a_loaded_step_count_lives_on_the_host_as_torch_keeps_it_whatever_the_default_device():
+    params = _params(6)
+    theirs = torch.optim.Adam([p.detach().clone().requires_grad_(True) for p in params])
+    for p in theirs.param_groups[0]["params"]:
+        p.grad = torch.ones_like(p)
+    theirs.step()
+    sd = theirs.state_dict()
+    sd["state"][0]["step"] = 1  # a plain number, as older torch releases wrote it
+    with torch.device("meta"):
+        ours = Adam(params)
+        ours.load_state_dict(sd)
+    steps = [ours.state[p]["step"] for p in params]
+    assert all(s.device.type == "cpu" and s.dtype == torch.float32 and float(s) == 1.0 for s in steps)

@@ -86,7 +86,7 @@ class _FunctionalOptimiser:
                 continue
             p = self.params[slot]
             step = entry["step"]
-            self.state[p] = {"step": (step if isinstance(step, torch.Tensor) else torch.tensor(float(step))).float().cpu().clone()}
+            self.state[p] = {"step": torch.as_tensor(step, dtype=torch.float32, device="cpu").clone()}
             for k in self.state_keys:
                 self.state[p][k] = entry[k].to(device=p.device, dtype=p.dtype).clone()
 
