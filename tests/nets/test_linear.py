@@ -169,7 +169,7 @@ def _trama_nets_loss(backend: str) -> tuple[float, list[torch.Tensor]]:
         params = [*vq.parameters(), *pred.parameters(), *rep.parameters()]
         for part in (vq_loss.total, logits, g_k):  # each net's own products
             assert on_onednn(part) == (backend == "onednn")
-        return float(loss), list(torch.autograd.grad(loss, params, allow_unused=True))
+        return float(loss.detach()), list(torch.autograd.grad(loss, params, allow_unused=True))
     finally:
         linear.use("aten")
 
