@@ -22,7 +22,8 @@ def fake_trama(tmp_path: Path) -> Path:
 
 def run_lane(lane: str, tmp_path: Path, **env: str) -> subprocess.CompletedProcess[str]:
     full = {**os.environ, "TRAMA": str(fake_trama(tmp_path)), "HOME": str(tmp_path), "ALONGSIDE": "1",
-            "RUNS": str(tmp_path / "runs"), "RUNS_1M": str(tmp_path / "r1"), "RUNS_3M": str(tmp_path / "r3"), **env}
+            "RUNS": str(tmp_path / "runs"), "RUNS_1M": str(tmp_path / "r1"), "RUNS_3M": str(tmp_path / "r3"),
+            "RESULTS": str(tmp_path / "results"), **env}
     return subprocess.run(["bash", str(ROOT / lane)], env=full, capture_output=True, text=True, timeout=60)
 
 
@@ -49,6 +50,18 @@ def test_the_evidence_lane_starts_its_queue_at_the_grid_from_names(tmp_path):
     assert done.returncode == 0, done.stderr
     grids = [c.split()[1].rsplit("/", 1)[-1] for c in (tmp_path / "calls.log").read_text().splitlines()]
     assert grids == ["qplex_seeds01.yaml", "trama_released_seeds23.yaml", "qplex_seeds23.yaml"]
+
+
+def test_the_evidence_lane_skips_a_grid_whose_models_are_all_committed(tmp_path):
+    runs_3m = tmp_path / "results/surcomb4_3000000/runs_3M/surcomb4"
+    for name in ["qplex/qplex_seed0", "qplex/qplex_seed1", "qplex/qplex_seed2"]:  # seed 3 not yet committed
+        (runs_3m / name).mkdir(parents=True)
+        (runs_3m / name / "model.pt").write_bytes(b"")
+    done = run_lane(LANES[0], tmp_path, FROM="qplex_seeds01.yaml")
+    assert done.returncode == 0, done.stderr
+    grids = [c.split()[1].rsplit("/", 1)[-1] for c in (tmp_path / "calls.log").read_text().splitlines()]
+    assert grids == ["trama_released_seeds23.yaml", "qplex_seeds23.yaml"]
+    assert "qplex_seeds01.yaml: committed in" in done.stdout
 
 
 def test_the_evidence_lane_refuses_a_from_that_names_no_grid_before_training_anything(tmp_path):
@@ -102,3 +115,15 @@ def test_lanes_start_once_and_stop_each_sweep_with_one_sigterm(tmp_path):
 def test_lanes_refuse_an_unknown_command(tmp_path):
     done = lanes("restart", tmp_path)
     assert done.returncode == 2 and done.stderr.strip().endswith("usage: bash results/lanes.sh start|stop|status")
+
+
+def test_the_baselines_lane_skips_a_grid_whose_models_are_all_committed(tmp_path):
+    committed = tmp_path / "results/surcomb4_1000000/runs/surcomb4"
+    for name in ["rode/rode_seed0", "rode/rode_seed1", "ldsa/ldsa_seed0", "ldsa/ldsa_seed1", "riskq/riskq_seed0",
+                 "riskq/riskq_seed1", "updet/updet_seed0"]:  # UPDeT's seed 1 missing: its grid still runs
+        (committed / name).mkdir(parents=True)
+        (committed / name / "model.pt").write_bytes(b"")
+    done = run_lane(LANES[1], tmp_path)
+    assert done.returncode == 0, done.stderr
+    grids = [c.split()[1].rsplit("/", 1)[-1] for c in (tmp_path / "calls.log").read_text().splitlines()]
+    assert grids == ["maser_seed1.yaml", "updet_seeds01.yaml"]
