@@ -82,8 +82,9 @@ def slow_fake_trama(tmp_path: Path) -> Path:
 
 
 def lanes(cmd: str, tmp_path: Path) -> subprocess.CompletedProcess[str]:
+    # RESULTS empty: every grid is still to train, whatever this checkout has committed
     env = {**os.environ, "TRAMA": str(tmp_path / "slow_trama"), "HOME": str(tmp_path), "ALONGSIDE": "1",
-           "LANES_DIR": str(tmp_path / "lanes")}
+           "LANES_DIR": str(tmp_path / "lanes"), "RESULTS": str(tmp_path / "results")}
     return subprocess.run(["bash", str(ROOT / "results/lanes.sh"), cmd], env=env, capture_output=True, text=True,
                           timeout=120)
 
