@@ -188,6 +188,22 @@ def test_the_evidence_collect_script_writes_curves_and_the_papers_row_at_its_bud
     assert beside.startswith("# Ours (simulator, 3M env steps)")
     assert "| ood1 | " in beside and "QMIX (paper)" in beside and "2.077 ± 0.422" in beside  # the paper's QMIX, OOD #1
 
+    # a clone has the summaries and their models only: --from-models evaluates them again, the same rows
+    clone = tmp_path / "clone"
+    shutil.copytree(out, clone)
+    for rows in clone.glob("runs_3M/surcomb4/*/*/eval/*.csv"):
+        rows.unlink()
+    shutil.rmtree(clone / "tables_3M")
+    res = subprocess.run(["bash", str(EVIDENCE), "3M", "--from-models"], capture_output=True, text=True,
+                         env={**base, "RUNS_3M": str(tmp_path / "none"), "RESULTS_DIR": str(clone)})
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert "1 runs at 3M" in res.stdout
+    for original in summary.glob("eval/ood_*.csv"):
+        again = pd.read_csv(clone / original.relative_to(out))
+        pd.testing.assert_frame_equal(again.drop(columns="checkpoint"), pd.read_csv(original).drop(columns="checkpoint"))
+    for table in ("ood_return.csv", "ood_win_rate.csv", "ood_intervals.csv"):
+        pd.testing.assert_frame_equal(pd.read_csv(clone / "tables_3M" / table), pd.read_csv(tables / table))
+
 
 def test_beside_paper_takes_the_papers_accuracy_row_at_the_budget(tmp_path):
     sys.path.insert(0, str(SCRIPT.parent))

@@ -13,7 +13,9 @@
 #      included), `trama table prediction-accuracy`, the learning curves to the budget (`trama plot
 #      learning-curves`), and beside_paper.md: ours beside the paper's OOD tables and its prediction-accuracy
 #      row at the same t_env (../surcomb4_1000000/beside_paper.py, paper_numbers.csv there).
-# Usage: bash results/surcomb4_3000000/collect.sh 1M|3M [--dry-run]
+# Usage: bash results/surcomb4_3000000/collect.sh 1M|3M [--dry-run | --from-models]
+#   --from-models: from a clone, no run folders needed: every committed summary under runs_<budget>/ that holds
+#   a model.pt is evaluated again from it (its eval rows rewritten, as step 3 evaluates), then step 4.
 #   RUNS_1M (default ~/trama-runs/surcomb4_1M), RUNS_3M (default ~/trama-runs/surcomb4_3M), TRAMA (default trama),
 #   EPISODES (50), REPS (50000), FROZEN (the commits a run may have trained at; see README "What runs"),
 #   RESULTS_DIR (default: this file's folder; where runs_<budget>/ and tables_<budget>/ go).
@@ -34,14 +36,32 @@ case "${1:-}" in
 esac
 label=$1
 dry=0
+from_models=0
 case "${2:-}" in
   "") ;;
   --dry-run) dry=1 ;;
-  *) echo "collect.sh: unknown argument '$2'; usage: bash collect.sh 1M|3M [--dry-run]" >&2; exit 2 ;;
+  --from-models) from_models=1 ;;
+  *) echo "collect.sh: unknown argument '$2'; usage: bash collect.sh 1M|3M [--dry-run | --from-models]" >&2; exit 2 ;;
 esac
 dest_root="$out/runs_$label/surcomb4"
+# step 3 for one summary: TRAMA models with every class input, the rest (their class input inert or absent)
+# with the predicted one
+evaluate() {
+  local dest=$1 method=$2 name=$3 modes=predicted
+  [[ $method == trama && $name != *constant-class* ]] && modes=predicted,random,matched-random,oracle,fixed
+  $trama ood-eval "$dest" --tasks "$tasks" --episodes "$episodes" --checkpoint model --class-input "$modes" \
+    --out "$(mktemp -d)" --reps 2000
+}
 found=0
-for run in "${RUNS_1M:-$HOME/trama-runs/surcomb4_1M}"/surcomb4/*/*/ "${RUNS_3M:-$HOME/trama-runs/surcomb4_3M}"/surcomb4/*/*/; do
+if [ "$from_models" = 1 ]; then
+  for model in "$dest_root"/*/*/model.pt; do
+    dest=$(dirname "$model")
+    echo "ood-eval from $model"
+    evaluate "$dest" "$(basename "$(dirname "$dest")")" "$(basename "$dest")"
+    found=$((found + 1))
+  done
+fi
+[ "$from_models" = 1 ] || for run in "${RUNS_1M:-$HOME/trama-runs/surcomb4_1M}"/surcomb4/*/*/ "${RUNS_3M:-$HOME/trama-runs/surcomb4_3M}"/surcomb4/*/*/; do
   run=${run%/}
   step=""
   for s in $(ls "$run/checkpoints" 2>/dev/null | grep -E '^[0-9]+$' | sort -n); do
@@ -72,13 +92,8 @@ print(" ".join(sorted({(info["git_commit"] or "?")[:7]} | {(s.get("git_commit") 
     cp "$run/config.yaml" "$run/run.json" "$dest/"
     awk -F, -v s="$step" 'NR == 1 || $1 <= s' "$run/metrics.csv" > "$dest/metrics.csv"
   fi
-  modes=predicted
-  [[ $method == trama && $name != *constant-class* ]] && modes=predicted,random,matched-random,oracle,fixed
   rows=("$dest"/eval/ood_*.csv)
-  if [ ${#rows[@]} -lt 6 ]; then
-    $trama ood-eval "$dest" --tasks "$tasks" --episodes "$episodes" --checkpoint model --class-input "$modes" \
-      --out "$(mktemp -d)" --reps 2000
-  fi
+  [ ${#rows[@]} -ge 6 ] || evaluate "$dest" "$method" "$name"
 done
 echo "$found runs at $label"
 [ "$dry" = 1 ] || [ "$found" = 0 ] && exit 0
