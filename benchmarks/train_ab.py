@@ -5,7 +5,7 @@
 REF is any commit (a tag, a hash, HEAD~5): it is checked out as a detached git worktree in a temporary folder
 and run from there with this venv's packages (PYTHONPATH puts its trama_cli first), so only trama's own code
 differs. Each method runs `trama train surcomb4 --method M --t-max T --threads 1` (TRAMA clustering from 10k
-steps, so its clustering and classifier are in the measured time), REF and HEAD alternately, `--pairs` times;
+steps every 200 episodes, so its clustering and classifier are in the measured time; see EXTRA), REF and HEAD alternately, `--pairs` times;
 every process is timed whole (start-up and the GRU kernel build included, as a user waits for them). Interleaving
 spreads a busy neighbour evenly over both sides. First, untimed, each side runs once with TRAMA_SIM_COMPILE=1
 for 2,000 steps (`--no-warm-up` skips it): that builds what a side compiles (this tree's simulator graphs in
@@ -27,7 +27,11 @@ import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-EXTRA = {"trama": ["--set", "trama.cluster_start_t_env=10000"]}
+# TRAMA clusters from 10k steps on 200 stored sequences, every 200 episodes: three clusterings in a 30k run
+# (~650 episodes), so K-means, f_psi's training and pi_zeta's cross-entropy are in the measured time. The
+# defaults (1,000 sequences, every 500 episodes) would never cluster within 30k steps.
+EXTRA = {"trama": ["--set", "trama.cluster_start_t_env=10000", "--set", "trama.cluster_min_samples=200",
+                   "--set", "trama.cluster_interval_episodes=200"]}
 
 
 def train_command(method: str, t_max: int, runs: Path, name: str) -> list[str]:

@@ -243,3 +243,26 @@ def test_update_profile_compares_the_two_matmul_libraries_on_the_same_learner(ca
     rows = {line.split(",")[2]: float(line.split(",")[3]) for line in capsys.readouterr().out.splitlines()}
     assert medians["aten"] > 0 and medians["onednn"] > 0
     assert rows["onednn_speedup"] == pytest.approx(medians["aten"] / medians["onednn"], rel=1e-3)
+
+
+def test_train_ab_trama_clusters_several_times_within_its_30k_steps():
+    """The A/B's TRAMA run must pay for K-means, f_psi and pi_zeta's cross-entropy: with the defaults (1,000
+    sequences, every 500 episodes) a 30k-step run would never cluster."""
+    import train_ab
+
+    from trama_cli.learn.loop import clustering_due
+    from trama_cli.trama.config import TramaConfig
+
+    sets = dict(arg.removeprefix("trama.").split("=") for arg in train_ab.EXTRA["trama"] if arg != "--set")
+
+    def clusterings(tc: TramaConfig, t_max: int = 30_000, steps_per_episode: int = 46, envs: int = 8) -> int:
+        t_env = episode = last = done = 0
+        while t_env < t_max:
+            t_env, episode = t_env + envs * steps_per_episode, episode + envs
+            if clustering_due(tc, episodes_since_clustering=episode - last, t_env_since_clustering=0, t_env=t_env,
+                              n_sequences=episode, ever_clustered=done > 0):
+                done, last = done + 1, episode
+        return done
+
+    assert clusterings(TramaConfig(**{k: int(v) for k, v in sets.items()})) >= 3
+    assert clusterings(TramaConfig()) == 0

@@ -13,16 +13,18 @@ from __future__ import annotations
 
 import warnings
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
-from sklearn.cluster import KMeans
-from sklearn.exceptions import ConvergenceWarning
-from sklearn.metrics import adjusted_rand_score, normalized_mutual_info_score, silhouette_score
 from threadpoolctl import threadpool_limits  # a scikit-learn dependency
 
 from trama_cli.trama.config import TramaConfig
+
+# scikit-learn is imported where a clustering runs, not with this module: its import (scipy.stats, pandas)
+# takes ~1.5 s, which every TRAMA process paid, also those that never cluster (evaluation, export, short runs).
+if TYPE_CHECKING:
+    from sklearn.cluster import KMeans
 
 
 @dataclass(frozen=True)
@@ -41,6 +43,8 @@ class ClusterResult:
 def _silhouette(x: np.ndarray, labels: np.ndarray, sample_size: int | None, seed: int) -> float:
     if len(np.unique(labels)) < 2 or len(np.unique(labels)) >= len(x):
         return float("nan")
+    from sklearn.metrics import silhouette_score
+
     size = None if sample_size is None or sample_size >= len(x) else sample_size
     return float(silhouette_score(x, labels, sample_size=size, random_state=seed))
 
@@ -112,6 +116,9 @@ class TrajectoryClusterer:
         return sorted({self.n_cl, *near})
 
     def _kmeans(self, x: np.ndarray, k: int, rng: np.random.Generator, seed: int) -> KMeans:
+        from sklearn.cluster import KMeans
+        from sklearn.exceptions import ConvergenceWarning
+
         if self.centroids is None or not self.carry_over:
             km = KMeans(k, init="k-means++", n_init=self.n_init_first, random_state=seed)
         else:
@@ -181,6 +188,8 @@ class TrajectoryClusterer:
 
         ari = nmi = None
         if task_ids is not None:
+            from sklearn.metrics import adjusted_rand_score, normalized_mutual_info_score
+
             truth = task_ids.detach().cpu().numpy()
             ari = float(adjusted_rand_score(truth, labels))
             nmi = float(normalized_mutual_info_score(truth, labels))
