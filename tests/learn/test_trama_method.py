@@ -86,9 +86,21 @@ def test_rollout_samples_classes_in_training_and_takes_argmax_at_test(make_confi
 
 
 def _class_inputs_seen(method):
-    """Record what f_g is given at every rollout step (the class the agents act on)."""
+    """Record the class the agents act on at every rollout step, read back from the g they are given: each
+    agent's extra input must be exactly one row of f_g's table."""
     seen = []
-    method.class_repr.register_forward_hook(lambda mod, args, out: seen.append(args[0].clone()))
+    step = method.rollout_step
+
+    def recording(inputs, state, ctx):
+        extra, fields, state = step(inputs, state, ctx)
+        with torch.no_grad():
+            table = method.class_repr.table(extra.device)  # [K, E]
+        match = (extra[..., None, :] == table).all(-1)  # [B, A, K]
+        assert bool((match.sum(-1) == 1).all()), "an agent's g is not one class's f_g"
+        seen.append(match.long().argmax(-1))
+        return extra, fields, state
+
+    method.rollout_step = recording
     return seen
 
 

@@ -39,8 +39,10 @@ from trama_cli.nets.optimisers import Adam
 from trama_cli.nets.trajectory_class import (
     ClassPredictor,
     ClassRepresentation,
+    class_probabilities,
     mask_inactive_classes,
     predictor_loss,
+    sample_class,
     select_class,
 )
 from trama_cli.nets.vqvae import StateVQVAE, codes_in_use
@@ -180,46 +182,52 @@ class TramaMethod(Method):
 
     def rollout_begin(self, n_envs: int, test: bool) -> Any:
         h = self.predictor.initial_hidden(n_envs, self.spec.n_agents, device=self.device)
+        # f_g of every class once per rollout (its weights hold still within one): a step then only indexes it
+        with torch.no_grad():
+            table = self.class_repr.table(self.device)
         if not test:
             self._sampling = torch.zeros(3, dtype=torch.float64, device="cpu")
         base, k = parse_class_input(self._class_input) if test else ("predicted", None)
         shape = (n_envs, self.spec.n_agents)
         gen = self._class_input_gen
         if base == "random":
-            return h, torch.randint(self.n_cl, shape, generator=gen, device=gen.device).to(self.device)
+            return h, torch.randint(self.n_cl, shape, generator=gen, device=gen.device).to(self.device), table
         if base == "matched-random":
             # one draw each for the held class and the keep coin, in that order: -1 marks "act on pi_zeta's"
             drawn = torch.randint(self.n_cl, shape, generator=gen, device=gen.device)
             keep = torch.rand(shape, generator=gen, device=gen.device) < 1.0 / self.n_cl
-            return h, torch.where(keep, -1, drawn).to(self.device)
+            return h, torch.where(keep, -1, drawn).to(self.device), table
         if base == "fixed":
-            return h, torch.full(shape, k, dtype=torch.long, device=self.device)
+            return h, torch.full(shape, k, dtype=torch.long, device=self.device), table
         if base == "oracle":
-            return h, "oracle"  # the classes come with the first step's task ids
-        return h, None
+            return h, "oracle", table  # the classes come with the first step's task ids
+        return h, None, table
 
     def rollout_step(
         self, inputs: torch.Tensor, state: Any, ctx: RolloutContext
     ) -> tuple[torch.Tensor | None, dict[str, torch.Tensor], Any]:
-        h, drawn = state
+        h, drawn, table = state
         logits, h = self.predictor.step(inputs, h)  # [B, A, K], [B, A, H]
         logits = mask_inactive_classes(logits, self.n_cl)
-        k = select_class(logits, greedy=ctx.test, generator=self.generator)
-        if not ctx.test:
-            self._count_sampling(logits, k, ctx.running)
+        if ctx.test:
+            k = select_class(logits, greedy=True)
+        else:
+            probs = class_probabilities(logits)
+            k = sample_class(probs, self.generator)
+            self._count_sampling(probs, k, ctx.running)
         if isinstance(drawn, str):  # oracle: the class of each env's unit combination, held for the episode
-            table = self._oracle_classes.to(self.device)
-            drawn = table[ctx.task_ids.to(self.device).long()][:, None].expand_as(k).clone()
+            per_task = self._oracle_classes.to(self.device)
+            drawn = per_task[ctx.task_ids.to(self.device).long()][:, None].expand_as(k).clone()
         acted_on = k if drawn is None else torch.where(drawn >= 0, drawn, k)
         if self.tc.constant_class:
             acted_on = torch.zeros_like(k)
-        return self.class_repr(acted_on), {CLASS_FIELD: k}, (h, drawn)
+        return table[acted_on], {CLASS_FIELD: k}, (h, drawn, table)
 
-    def _count_sampling(self, logits: torch.Tensor, sampled: torch.Tensor, running: torch.Tensor) -> None:
+    def _count_sampling(self, probs: torch.Tensor, sampled: torch.Tensor, running: torch.Tensor) -> None:
         """Adds one step's agreement of the sampled class with the argmax, and the top probability, over the
         agents of running envs (no random draw: the rollout's stream is untouched)."""
         with torch.no_grad():
-            top, argmax = torch.softmax(logits, dim=-1).max(-1)  # [B, A]
+            top, argmax = probs.max(-1)  # [B, A]
             live = running.to(top.device)[:, None].expand_as(top).double()
             self._sampling += torch.stack([
                 ((sampled == argmax).double() * live).sum(), (top.double() * live).sum(), live.sum()

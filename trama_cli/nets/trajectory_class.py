@@ -85,8 +85,18 @@ def select_class(
     rollouts, the argmax at test (the released code's; the paper writes only k^ ~ pi_zeta)."""
     if greedy:
         return logits.argmax(-1)
-    probs = torch.softmax(logits.detach().float(), -1).reshape(-1, logits.shape[-1])
-    return torch.multinomial(probs.cpu(), 1, generator=generator).reshape(logits.shape[:-1]).to(logits.device)
+    return sample_class(class_probabilities(logits), generator)
+
+
+def class_probabilities(logits: torch.Tensor) -> torch.Tensor:
+    """pi_zeta's softmax [..., K] (float32, no gradient): what training rollouts sample from."""
+    return torch.softmax(logits.detach().float(), -1)
+
+
+def sample_class(probs: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
+    """One class per row of probs [..., K] -> [...] long, drawn on the host's stream (as select_class)."""
+    flat = probs.reshape(-1, probs.shape[-1])
+    return torch.multinomial(flat.cpu(), 1, generator=generator).reshape(probs.shape[:-1]).to(probs.device)
 
 
 def predictor_loss(

@@ -93,8 +93,10 @@ class StateVQVAE(nn.Module):
         """Code-index sequence of episodes: states [B, T, S], mask [B, T] bool -> [B, T] long, PAD_CODE
         where mask is False. This is what the buffer stores per episode (tau_Z)."""
         self._check(states)
-        codes = self.nearest(self.encoder(states))
-        return torch.where(mask, codes, torch.full_like(codes, PAD_CODE))
+        # only the valid states: a sampled batch is padded to its longest episode, often a third padding
+        codes = torch.full(mask.shape, PAD_CODE, dtype=torch.long, device=states.device)
+        codes[mask] = self.nearest(self.encoder(states[mask]))
+        return codes
 
     def loss(
         self,
